@@ -1,0 +1,304 @@
+"""The motor driver's logic, pure: frames and times in, frames out (no I/O, no clock).
+
+The driver process (:mod:`bench.driver.process`), the offline simulator and the tests all run this
+same object, so a lockstep bus run and an offline run are the same computation.
+
+State machine (heartbeat ``State``): DISABLED -> ENABLED only on a valid DriverControl ENABLE;
+ENABLED -> DISABLED on DISABLE; any state -> FAULT on ESTOP or a watchdog. FAULT latches until a
+CLEAR_FAULT that is refused while its cause is still present. Outside ENABLED the driver commands
+exactly zero torque, but it still answers every valid encoder frame (so the plant's command watchdog
+sees a live driver) and keeps its rate estimator running.
+
+Watchdogs are fed only by frames that pass the AUTOSAR E2E check (CRC, alive counter) and, for
+encoder frames, a strictly advancing tick sequence:
+- setpoint: ENABLED and no valid setpoint for ``setpoint_timeout_s`` -> FAULT SETPOINT_TIMEOUT;
+- encoder: ENABLED and no valid encoder frame for ``encoder_timeout_s`` -> FAULT ENCODER_TIMEOUT
+  (checked on every frame and in :meth:`poll`).
+Parameters change only while DISABLED and only in range; every ParamSet gets a ParamAck.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
+from bench.errors import ProtocolError
+from bench.protocol import AliveCounter, Codec, Verdict, frames
+
+Out = list[tuple[int, bytes]]
+
+DISABLED, ENABLED, FAULT = "DISABLED", "ENABLED", "FAULT"
+_FLOAT32_MAX = 3.4028234e38
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Driver parameters (SI). Those with a ParamSet id can be changed over the bus while disabled."""
+
+    node_id: int = 1
+    eps_inv: float = 900.0
+    tau_max: float = 30.0
+    J_kgm2: float = 0.025
+    b_nms: float = 1.0
+    k_nm_per_rad: float = 300.0
+    feedforward: bool = False
+    rate_cutoff_hz: float = 1000.0
+    counts_per_rev: int = 2**18
+    setpoint_timeout_s: float = 0.005
+    encoder_timeout_s: float = 0.0006
+    e2e_max_delta: int = 2
+    telemetry_decimation: int = 5
+    control_rate_hz: float = 5000.0
+    heartbeat_period_s: float = 0.02
+
+
+#: ParamSet id name -> (config field, min, max, kind). Ranges are inclusive.
+PARAMS: dict[str, tuple[str, float, float, type]] = {
+    "EPS_INV": ("eps_inv", 1.0, 1e5, float),
+    "TAU_MAX": ("tau_max", 1e-3, 32.0, float),
+    "MODEL_J": ("J_kgm2", 1e-6, 10.0, float),
+    "MODEL_B": ("b_nms", 1e-6, 1e3, float),
+    "MODEL_K": ("k_nm_per_rad", 1e-3, 1e6, float),
+    "SETPOINT_TIMEOUT": ("setpoint_timeout_s", 1e-4, 10.0, float),
+    "ENCODER_TIMEOUT": ("encoder_timeout_s", 1e-4, 10.0, float),
+    "FEEDFORWARD": ("feedforward", 0, 1, bool),
+    "RATE_CUTOFF": ("rate_cutoff_hz", 1.0, math.inf, float),
+    "COUNTS_PER_REV": ("counts_per_rev", 256, 2**18, int),
+    "E2E_MAX_DELTA": ("e2e_max_delta", 1, 15, int),
+    "TELEMETRY_DECIMATION": ("telemetry_decimation", 1, 100000, int),
+}
+
+
+def param_value(cfg: DriverConfig, name: str) -> float:
+    """The current value of a bus parameter, as sent in ParamSet/ParamAck."""
+    return float(getattr(cfg, PARAMS[name][0]))
+
+
+def check_param(name: str, value: float) -> Any | None:
+    """The typed value if ``value`` is in range for parameter ``name``, else None."""
+    _field, lo, hi, kind = PARAMS[name]
+    if math.isnan(value) or not lo <= value <= hi:
+        return None
+    if kind is bool:
+        return None if value not in (0.0, 1.0) else bool(value)
+    if kind is int:
+        return int(value) if value == int(value) else None
+    return float(value)
+
+
+class DriverCore:
+    """The driver node: feed it every bus frame with :meth:`on_frame`, call :meth:`poll` now and then."""
+
+    def __init__(self, codec: Codec, config: DriverConfig | None = None) -> None:
+        self.codec = codec
+        self.cfg = config or DriverConfig()
+        self.node_id = self.cfg.node_id
+        self.state = DISABLED
+        self.fault_code = "NONE"
+        self.events: list[tuple[float, str, dict[str, Any]]] = []
+        self.foreign_frames = 0
+        self.late_cycles = 0
+        self.decode_errors = 0
+        self.bad_sequence = 0
+        self._hb_counter = AliveCounter()
+        self._cmd_counter = AliveCounter()
+        self._ack_counter = AliveCounter()
+        self._last_hb_s = -math.inf
+        self._last_setpoint_s: float | None = None
+        self._last_encoder_s: float | None = None
+        self._last_seq: int | None = None
+        self._tau_d = (0.0, 0.0, 0.0)
+        self._telemetry_count = 0
+        ids = {name: codec.frame_id(name, self.node_id) for name in
+               ("EncoderFeedback", "TorqueSetpoint", "DriverControl", "ParamSet")}
+        self._dispatch = {
+            ids["EncoderFeedback"]: self._on_encoder,
+            ids["TorqueSetpoint"]: self._on_setpoint,
+            ids["DriverControl"]: self._on_control,
+            ids["ParamSet"]: self._on_param,
+        }
+        self._own_ids = {codec.frame_id(n, self.node_id) for n in
+                         ("MotorCommand", "ParamAck", "DriverTelemetry", "Heartbeat")}
+        self._build()
+
+    # ---------------------------------------------------------------- configuration
+    def _build(self) -> None:
+        c = self.cfg
+        self.qp = ResClfQp(J=c.J_kgm2, b=c.b_nms, k=c.k_nm_per_rad, eps=1.0 / c.eps_inv, tau_max=c.tau_max)
+        self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
+        mk = self.codec.e2e_receiver
+        d = c.e2e_max_delta
+        self.rx = {
+            "EncoderFeedback": mk("EncoderFeedback", max_delta=d, node_id=self.node_id),
+            "TorqueSetpoint": mk("TorqueSetpoint", max_delta=d, node_id=self.node_id),
+            "DriverControl": mk("DriverControl", max_delta=d, node_id=self.node_id),
+            "ParamSet": mk("ParamSet", max_delta=d, node_id=self.node_id),
+        }
+        self._last_seq = None
+
+    @property
+    def rejected_frames(self) -> int:
+        """Frames refused: failed E2E checks, bad tick sequence, undecodable payloads."""
+        return sum(r.rejected for r in self.rx.values()) + self.bad_sequence + self.decode_errors
+
+    def _event(self, now_s: float, kind: str, **detail: Any) -> None:
+        self.events.append((now_s, kind, detail))
+
+    def fault(self, now_s: float, code: str) -> None:
+        """Enter FAULT with ``code`` (latched until a successful CLEAR_FAULT)."""
+        if self.state != FAULT:
+            self._event(now_s, "fault", code=code, previous=self.state)
+        self.state = FAULT
+        self.fault_code = code
+
+    # ---------------------------------------------------------------- frame handling
+    def on_frame(self, arbitration_id: int, data: bytes, now_s: float, received_s: float | None = None) -> Out:
+        """Handle one bus frame seen at ``now_s`` (received at ``received_s``); return frames to send."""
+        handler = self._dispatch.get(arbitration_id)
+        if handler is None:
+            if arbitration_id not in self._own_ids:
+                self.foreign_frames += 1
+            return []
+        return handler(data, now_s, received_s)
+
+    def _setpoint_fresh(self, now_s: float) -> bool:
+        t = self._last_setpoint_s
+        return t is not None and now_s - t <= self.cfg.setpoint_timeout_s
+
+    def _encoder_fresh(self, now_s: float) -> bool:
+        t = self._last_encoder_s
+        return t is not None and now_s - t <= self.cfg.encoder_timeout_s
+
+    def _check_watchdogs(self, now_s: float) -> None:
+        if self.state != ENABLED:
+            return
+        if not self._setpoint_fresh(now_s):
+            self.fault(now_s, "SETPOINT_TIMEOUT")
+        elif not self._encoder_fresh(now_s):
+            self.fault(now_s, "ENCODER_TIMEOUT")
+
+    def _on_encoder(self, data: bytes, now_s: float, received_s: float | None) -> Out:
+        if self.rx["EncoderFeedback"].check(data, now_s, received_s) is not Verdict.OK:
+            self._check_watchdogs(now_s)
+            return []
+        try:
+            s = self.codec.decode(self.codec.frame_id("EncoderFeedback", self.node_id), data).signals
+        except ProtocolError:
+            self.decode_errors += 1
+            return []
+        seq = s["Seq"]
+        last = self._last_seq
+        if last is not None:
+            step = (seq - last) & 0xFFFF
+            if step == 0 or step >= 0x8000:
+                self.bad_sequence += 1
+                self._check_watchdogs(now_s)
+                return []
+        self._last_seq = seq
+        if received_s is not None and now_s - received_s > 1.0 / self.cfg.control_rate_hz:
+            self.late_cycles += 1
+        self._check_watchdogs(now_s)  # a gap longer than the encoder timeout faults before this frame is used
+        self._last_encoder_s = now_s
+        c = self.cfg
+        theta = theta_delta_from_counts(s["MotorCounts"], s["JointCounts"], c.counts_per_rev)
+        rate = self.estimator.update(theta)
+        tau_d, tau_d_dot, tau_d_ddot = self._tau_d
+        if not c.feedforward:
+            tau_d_dot = tau_d_ddot = 0.0
+        res = self.qp.solve(theta, rate, tau_d, tau_d_dot, tau_d_ddot)
+        enabled = self.state == ENABLED
+        tau_m = res.tau_m if enabled else 0.0
+        out = [frames.motor_command(self.codec, tau_m, seq, self._cmd_counter.next(),
+                                    active=enabled and res.active, saturated=enabled and res.saturated,
+                                    enabled=enabled, node_id=self.node_id)]
+        self._telemetry_count += 1
+        if self._telemetry_count >= c.telemetry_decimation:
+            self._telemetry_count = 0
+            tau_s = max(-32.768, min(32.767, c.k_nm_per_rad * theta))
+            v = res.V if res.V < _FLOAT32_MAX else _FLOAT32_MAX
+            out.append(frames.driver_telemetry(self.codec, tau_s, tau_m, v, node_id=self.node_id))
+        return out
+
+    def _on_setpoint(self, data: bytes, now_s: float, received_s: float | None) -> Out:
+        if self.rx["TorqueSetpoint"].check(data, now_s, received_s) is not Verdict.OK:
+            return []
+        s = self.codec.decode(self.codec.frame_id("TorqueSetpoint", self.node_id), data).signals
+        self._tau_d = (s["TauD"], s["TauDDot"], float(s["TauDDdot"]))
+        self._last_setpoint_s = now_s
+        return []
+
+    def _on_control(self, data: bytes, now_s: float, received_s: float | None) -> Out:
+        if self.rx["DriverControl"].check(data, now_s, received_s) is not Verdict.OK:
+            return []
+        f = frames.parse_driver_control(self.codec, data)
+        if f.target_node != self.node_id:
+            self.bad_sequence += 1
+            return []
+        cmd = f.command
+        if cmd == "ESTOP":
+            self.fault(now_s, "ESTOP")
+        elif cmd == "DISABLE":
+            if self.state == ENABLED:
+                self.state = DISABLED
+                self._event(now_s, "disabled")
+        elif cmd == "ENABLE":
+            if self.state == DISABLED:
+                self.state = ENABLED
+                self._last_setpoint_s = self._last_setpoint_s if self._setpoint_fresh(now_s) else now_s
+                self._last_encoder_s = self._last_encoder_s if self._encoder_fresh(now_s) else now_s
+                self._event(now_s, "enabled")
+            else:
+                self._event(now_s, "enable_refused", state=self.state, fault=self.fault_code)
+        elif cmd == "CLEAR_FAULT" and self.state == FAULT:
+            cause = {"SETPOINT_TIMEOUT": not self._setpoint_fresh(now_s),
+                     "ENCODER_TIMEOUT": not self._encoder_fresh(now_s)}.get(self.fault_code, False)
+            if cause:
+                self._event(now_s, "clear_refused", fault=self.fault_code)
+            else:
+                self._event(now_s, "fault_cleared", fault=self.fault_code)
+                self.state, self.fault_code = DISABLED, "NONE"
+        return self._heartbeat(now_s)
+
+    def _on_param(self, data: bytes, now_s: float, received_s: float | None) -> Out:
+        verdict = self.rx["ParamSet"].check(data, now_s, received_s)
+        try:
+            f = frames.parse_param_set(self.codec, data)
+        except ProtocolError:
+            self.decode_errors += 1
+            return []
+        name, value = f.param_name, f.value
+        if verdict is not Verdict.OK:
+            result = "BAD_FRAME"
+        elif name is None or name not in PARAMS:
+            result = "UNKNOWN_PARAM"
+        elif self.state != DISABLED:
+            result = "NOT_DISABLED"
+        else:
+            typed = check_param(name, value)
+            if typed is None:
+                result = "OUT_OF_RANGE"
+            else:
+                self.cfg = replace(self.cfg, **{PARAMS[name][0]: typed})
+                self._build()
+                result = "OK"
+        echo = param_value(self.cfg, name) if name in PARAMS else (value if math.isfinite(value) else 0.0)
+        if result != "OK":
+            self._event(now_s, "param_refused", param=name or f.param_id, value=value, result=result)
+        return [frames.param_ack(self.codec, f.param_id, result, echo, self._ack_counter.next(),
+                                 node_id=self.node_id)]
+
+    # ---------------------------------------------------------------- periodic
+    def _heartbeat(self, now_s: float) -> Out:
+        self._last_hb_s = now_s
+        return [frames.heartbeat(self.codec, self.node_id, self.state, self.fault_code, self._hb_counter.next(),
+                                 rejected_frames=self.rejected_frames, late_cycles=self.late_cycles)]
+
+    def poll(self, now_s: float) -> Out:
+        """Run the time-based watchdogs and send the heartbeat when it is due."""
+        self._check_watchdogs(now_s)
+        if now_s - self._last_hb_s >= self.cfg.heartbeat_period_s:
+            return self._heartbeat(now_s)
+        return []
+

@@ -1,0 +1,590 @@
+"""The bench's CAN codec: the DBC is loaded once with cantools (strict) and compiled to fast packers.
+
+Pure: SI values and bytes in/out, never imports ``can`` (the transport wraps frames into
+``can.Message``). Standard 11-bit IDs only.
+
+Everything comes from ``dbc/sea_bench.dbc``: IDs, layouts, scalings, ranges, value tables, node ids,
+protocol version and E2E data ids. Nothing here hard-codes an ID or a scaling.
+
+ID structure: ``arbitration_id = (message_class << 4) | node_id``. The DBC holds the IDs for node
+id 1; ``encode(..., node_id=n)`` replaces the low 4 bits, ``decode`` maps any node id back.
+
+Encoding (strict, never clamps; every failure is a ``ProtocolError`` naming message, id, signal and
+reason):
+
+* a physical value ``v`` becomes ``raw = round((v - offset) / scale)``: exactly cantools'
+  conversion (Python ``round``: nearest step, ties to even), so the bytes equal cantools' encode;
+* ``v`` must lie in the DBC ``[minimum, maximum]``, with cantools' tolerance of ``1e-6 * scale``
+  for float noise (``32.767`` passes for TauM, ``32.768`` does not); NaN and infinities always fail;
+* scale-1 signals round like any other (``TauDDdot = 78956.8`` -> 78957); they decode to ints;
+* value-table signals also take the label (``"ENABLE"``); decode returns the raw int;
+* float32 signals (``SIG_VALTYPE_ 1``) take any finite value within the float32 range; it is
+  rounded to the nearest float32 (``struct`` ``'<f'``, the same as cantools/bitstruct);
+* every signal of the message must be given, no unknown ones; for E2E protected messages pass
+  ``counter=`` and the codec fills AliveCounter and CRC (or pass AliveCounter in ``signals`` and the
+  codec computes the CRC; pass CRC too to forge a frame verbatim, e.g. for fault injection).
+
+Decoding: wrong length, an unknown or non-11-bit ID, or a raw value outside the DBC range (e.g. a
+command missing from the value table) raise ``ProtocolError``. Decoding does not check the CRC; call
+``check_e2e`` or use an ``E2EReceiver``.
+
+Fast path: each message is compiled once, from the cantools ``Signal`` definitions (start bit,
+length, signedness, scale, offset, float), into generated Python that packs/unpacks a 64-bit int
+with shifts; the tests check it equals cantools' ``Message.encode``/``decode`` byte for byte on random
+values. ``reference_encode``/``reference_decode`` expose cantools' own path for comparison.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import struct
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import cantools
+
+from bench.errors import ProtocolError
+from bench.protocol.e2e import E2EReceiver, profile2_crc
+
+__all__ = ["Codec", "Decoded", "MessageSpec", "SignalSpec", "default_dbc_path"]
+
+_DBC_NAME = "sea_bench.dbc"
+_ENV_DBC = "SEA_BENCH_DBC"
+_NODE_BITS = 4
+_NODE_MASK = (1 << _NODE_BITS) - 1
+_MAX_STD_ID = 0x7FF
+_FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
+_CRC_SIGNAL = "CRC"
+_COUNTER_SIGNAL = "AliveCounter"
+
+
+class Decoded(NamedTuple):
+    """A decoded frame: message name, node id (low 4 bits of the ID) and raw-to-SI signal values."""
+
+    name: str
+    node_id: int
+    signals: dict[str, Any]
+
+
+def _new_decoded(name: str, node_id: int, signals: dict[str, Any], _new=tuple.__new__) -> Decoded:
+    return _new(Decoded, (name, node_id, signals))  # NamedTuple.__new__ without its Python overhead
+
+
+@dataclass(frozen=True)
+class SignalSpec:  # noqa: D101 - fields mirror cantools.Signal
+    name: str
+    start: int
+    length: int
+    is_signed: bool
+    is_float: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    unit: str | None
+    comment: str | None
+    choices: Mapping[int, str]
+    raw_min: int
+    raw_max: int
+
+    @property
+    def is_integer(self) -> bool:
+        """Integer signal: scale 1, offset 0, not float; decoded values are Python ints."""
+        return not self.is_float and self.scale == 1 and self.offset == 0
+
+    @property
+    def resolution(self) -> float:
+        return abs(self.scale)
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    name: str
+    frame_id: int  # as in the DBC (node id 1)
+    message_class: int
+    length: int
+    senders: tuple[str, ...]
+    comment: str | None
+    signals: tuple[SignalSpec, ...]
+    e2e_data_id: int | None
+    by_name: Mapping[str, SignalSpec] = field(repr=False)
+
+    @property
+    def protected(self) -> bool:
+        return self.e2e_data_id is not None
+
+    def frame_id_for(self, node_id: int) -> int:
+        return (self.message_class << _NODE_BITS) | node_id
+
+
+def default_dbc_path() -> Path:
+    """Where the DBC is: ``$SEA_BENCH_DBC``, else ``<repo>/dbc/sea_bench.dbc`` next to the package
+    (editable installs), else ``./dbc/sea_bench.dbc`` or the same under any parent of the cwd."""
+    env = os.environ.get(_ENV_DBC)
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    candidates = [p / "dbc" / _DBC_NAME for p in here.parents]
+    cwd = Path.cwd().resolve()
+    candidates += [p / "dbc" / _DBC_NAME for p in (cwd, *cwd.parents)]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ProtocolError(
+        f"protocol DBC {_DBC_NAME} not found: set ${_ENV_DBC} or pass a path; looked in "
+        + ", ".join(str(c.parent) for c in candidates[:4]) + ", ..."
+    )
+
+
+def _raw_limits(sig: Any, msg_name: str) -> tuple[int, int]:
+    if sig.is_signed:
+        lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    else:
+        lo, hi = 0, (1 << sig.length) - 1
+    if sig.is_float:
+        return lo, hi
+    conv = sig.conversion
+    rmin = lo if sig.minimum is None else conv.numeric_scaled_to_raw(sig.minimum)
+    rmax = hi if sig.maximum is None else conv.numeric_scaled_to_raw(sig.maximum)
+    if conv.scale < 0:
+        rmin, rmax = rmax, rmin
+    if not lo <= rmin <= rmax <= hi:
+        raise ProtocolError(
+            f"{msg_name}: DBC range [{sig.minimum}, {sig.maximum}] of signal {sig.name} does not fit "
+            f"its {sig.length}-bit {'signed' if sig.is_signed else 'unsigned'} raw range [{lo}, {hi}]"
+        )
+    return int(rmin), int(rmax)
+
+
+def _signal_spec(sig: Any, msg_name: str) -> SignalSpec:
+    if sig.byte_order != "little_endian":
+        raise ProtocolError(f"{msg_name}: signal {sig.name} is big endian; the protocol is Intel only")
+    if sig.is_float and sig.length != 32:
+        raise ProtocolError(f"{msg_name}: float signal {sig.name} must be 32 bits, is {sig.length}")
+    if sig.is_float and (sig.scale != 1 or sig.offset != 0):
+        raise ProtocolError(f"{msg_name}: float signal {sig.name} must have scale 1 and offset 0")
+    if sig.is_multiplexer or sig.multiplexer_ids:
+        raise ProtocolError(f"{msg_name}: multiplexed signal {sig.name} is not supported")
+    rmin, rmax = _raw_limits(sig, msg_name)
+    choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
+    return SignalSpec(
+        name=sig.name, start=sig.start, length=sig.length, is_signed=sig.is_signed,
+        is_float=sig.is_float, scale=sig.scale, offset=sig.offset, minimum=sig.minimum,
+        maximum=sig.maximum, unit=sig.unit, comment=sig.comment, choices=choices,
+        raw_min=rmin, raw_max=rmax,
+    )
+
+
+class _BadValue(Exception):
+    """Internal: the fast path met a value it refuses; the slow path names the reason."""
+
+
+def _compile(spec: MessageSpec) -> tuple[Callable, Callable, int]:
+    """Generate the fast encoder/decoder of one message from its cantools signal definitions.
+
+    encode(signals) -> int packs every signal except CRC/AliveCounter of protected messages (those are
+    or-ed in by the caller); decode(data) -> dict unpacks all signals.
+    """
+    ns: dict[str, Any] = {"_round": round, "_Bad": _BadValue, "_from_bytes": int.from_bytes,
+                          "_pack_f": struct.Struct("<f").pack,
+                          "_unpack_f": struct.Struct("<f").unpack_from}
+    enc = ["def encode(s):", "    x = 0"]
+    dec = ["def decode(data):", "    x = _from_bytes(data, 'little')", "    d = {}"]
+    skip = {_CRC_SIGNAL, _COUNTER_SIGNAL} if spec.protected else set()
+    n_enc = 0
+    for i, sg in enumerate(spec.signals):
+        mask = (1 << sg.length) - 1
+        key = repr(sg.name)
+        # ---------------- encode
+        if sg.name not in skip:
+            n_enc += 1
+            enc.append(f"    v = s[{key}]")
+            if sg.choices:
+                ns[f"_ch{i}"] = {v: k for k, v in sg.choices.items()}
+                enc.append(f"    if v.__class__ is str: v = _ch{i}[v]")
+            if sg.is_float:
+                enc.append(f"    if not ({-_FLOAT32_MAX!r} <= v <= {_FLOAT32_MAX!r}): raise _Bad")
+                enc.append(f"    x |= _from_bytes(_pack_f(v), 'little') << {sg.start}")
+            else:
+                tol = abs(sg.scale) * 1e-6  # cantools' own tolerance
+                lo = -math.inf if sg.minimum is None else sg.minimum - tol
+                hi = math.inf if sg.maximum is None else sg.maximum + tol
+                ns[f"_lo{i}"], ns[f"_hi{i}"] = lo, hi
+                enc.append(f"    if not (_lo{i} <= v <= _hi{i}): raise _Bad")
+                if sg.is_integer:
+                    enc.append("    r = _round(v)")
+                elif sg.offset == 0:
+                    enc.append(f"    r = _round(v / {sg.scale!r})")
+                else:
+                    enc.append(f"    r = _round((v - {sg.offset!r}) / {sg.scale!r})")
+                enc.append(f"    if not ({sg.raw_min} <= r <= {sg.raw_max}): raise _Bad")
+                if sg.is_signed:
+                    enc.append(f"    x |= (r & {mask:#x}) << {sg.start}")
+                else:
+                    enc.append(f"    x |= r << {sg.start}")
+        # ---------------- decode
+        if sg.is_float and sg.start % 8 == 0:
+            dec.append(f"    d[{key}] = _unpack_f(data, {sg.start // 8})[0]")
+            continue
+        dec.append(f"    r = (x >> {sg.start}) & {mask:#x}" if sg.start else f"    r = x & {mask:#x}")
+        if sg.is_float:
+            dec.append(f"    d[{key}] = _unpack_f(r.to_bytes(4, 'little'))[0]")
+            continue
+        if sg.is_signed:
+            dec.append(f"    if r & {1 << (sg.length - 1):#x}: r -= {1 << sg.length:#x}")
+        full = (-(1 << (sg.length - 1)), (1 << (sg.length - 1)) - 1) if sg.is_signed \
+            else (0, mask)
+        if (sg.raw_min, sg.raw_max) != full:
+            dec.append(f"    if not ({sg.raw_min} <= r <= {sg.raw_max}): raise _Bad({key})")
+        if sg.is_integer:
+            dec.append(f"    d[{key}] = r")
+        elif sg.offset == 0:
+            dec.append(f"    d[{key}] = r * {sg.scale!r}")
+        else:
+            dec.append(f"    d[{key}] = r * {sg.scale!r} + {sg.offset!r}")
+    enc.append("    return x")
+    dec.append("    return d")
+    src = "\n".join(enc) + "\n\n" + "\n".join(dec) + "\n"
+    exec(compile(src, f"<sea_bench codec {spec.name}>", "exec"), ns)  # noqa: S102 - generated from the DBC
+    return ns["encode"], ns["decode"], n_enc
+
+
+class Codec:
+    """The protocol codec. Build it with ``Codec.load(path=None)`` (cached per path)."""
+
+    def __init__(self, db: Any, path: Path, dbc_text: str | None = None) -> None:
+        self.path = path
+        self.db = db
+        self.dbc_text = path.read_text(encoding="utf-8") if dbc_text is None else dbc_text
+        attrs = db.dbc.attributes if db.dbc is not None else {}
+        if "ProtocolVersion" not in attrs:
+            raise ProtocolError(f"{path}: DBC has no ProtocolVersion attribute")
+        self.protocol_version: int = int(attrs["ProtocolVersion"].value)
+        self.node_ids: dict[str, int] = {}
+        for node in db.nodes:
+            na = node.dbc.attributes if node.dbc is not None else {}
+            if "NodeId" not in na:
+                raise ProtocolError(f"{path}: node {node.name} has no NodeId attribute")
+            self.node_ids[node.name] = int(na["NodeId"].value)
+        self.messages: dict[str, MessageSpec] = {}
+        self._by_class: dict[int, MessageSpec] = {}
+        self._fast: dict[str, tuple[Callable, Callable, int]] = {}
+        for m in db.messages:
+            spec = self._message_spec(m)
+            if spec.message_class in self._by_class:
+                other = self._by_class[spec.message_class].name
+                raise ProtocolError(f"{path}: {m.name} and {other} share message class "
+                                    f"{spec.message_class:#x}")
+            self.messages[spec.name] = spec
+            self._by_class[spec.message_class] = spec
+            self._fast[spec.name] = _compile(spec)
+        self._cantools = {m.name: m for m in db.messages}
+        self._dec_by_class = {k: (v, self._fast[v.name][1]) for k, v in self._by_class.items()}
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None = None) -> Codec:
+        """Load (once per resolved path) and compile the DBC; ``None`` finds the repo's DBC."""
+        p = default_dbc_path() if path is None else Path(path)
+        try:
+            p = p.resolve(strict=True)
+        except OSError as exc:
+            raise ProtocolError(f"protocol DBC {p} not found: {exc}") from exc
+        return cls._load_cached(p)
+
+    @classmethod
+    @functools.lru_cache(maxsize=8)
+    def _load_cached(cls, path: Path) -> Codec:
+        try:
+            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        except Exception as exc:  # cantools raises many types on a bad file
+            raise ProtocolError(f"protocol DBC {path} cannot be loaded: {exc}") from exc
+        return cls(db, path)
+
+    @classmethod
+    def from_string(cls, text: str, source: str = "<dbc text>") -> Codec:
+        """Compile a DBC given as text (e.g. the copy attached to a recording)."""
+        try:
+            db = cantools.database.load_string(text, database_format="dbc", strict=True)
+        except Exception as exc:  # cantools raises many types on bad text
+            raise ProtocolError(f"protocol DBC {source} cannot be loaded: {exc}") from exc
+        return cls(db, Path(source), dbc_text=text)
+
+    def json_schema(self, name: str) -> dict[str, Any]:
+        """JSON schema of the decoded signals of ``name`` (for Foxglove), units and comments included."""
+        spec = self.spec(name)
+        props: dict[str, Any] = {"node_id": {"type": "integer", "description": "low 4 bits of the CAN ID"}}
+        for sg in spec.signals:
+            desc = " ".join(x for x in (sg.comment or "", f"[{sg.unit}]" if sg.unit else "") if x)
+            props[sg.name] = {"type": "integer" if sg.is_integer else "number", "description": desc}
+        return {"title": name, "description": spec.comment or name, "type": "object", "properties": props}
+
+    def _message_spec(self, m: Any) -> MessageSpec:
+        where = f"{self.path}: {m.name} ({m.frame_id:#05x})"
+        if m.is_extended_frame or m.frame_id > _MAX_STD_ID:
+            raise ProtocolError(f"{where}: not a standard 11-bit ID")
+        if m.length != 8:
+            raise ProtocolError(f"{where}: length {m.length}, every frame must be 8 bytes")
+        if m.frame_id & _NODE_MASK != 1:
+            raise ProtocolError(f"{where}: DBC IDs must be given for node id 1")
+        signals = tuple(_signal_spec(s, m.name) for s in sorted(m.signals, key=lambda s: s.start))
+        by_name = {s.name: s for s in signals}
+        ma = m.dbc.attributes if m.dbc is not None else {}
+        data_id = int(ma["E2EDataId"].value) if "E2EDataId" in ma else None
+        if data_id is not None:
+            crc, ctr = by_name.get(_CRC_SIGNAL), by_name.get(_COUNTER_SIGNAL)
+            if (crc is None or (crc.start, crc.length, crc.is_signed) != (0, 8, False)
+                    or ctr is None or (ctr.start, ctr.length, ctr.is_signed) != (8, 4, False)):
+                raise ProtocolError(f"{where}: E2E protected messages need CRC at 0|8 and "
+                                    "AliveCounter at 8|4 (AUTOSAR profile 2)")
+        return MessageSpec(
+            name=m.name, frame_id=m.frame_id, message_class=m.frame_id >> _NODE_BITS,
+            length=m.length, senders=tuple(m.senders), comment=m.comment, signals=signals,
+            e2e_data_id=data_id, by_name=by_name,
+        )
+
+    # ------------------------------------------------------------------ metadata
+    def spec(self, name: str) -> MessageSpec:
+        try:
+            return self.messages[name]
+        except KeyError:
+            raise ProtocolError(f"unknown message {name!r} (DBC has {', '.join(self.messages)})") from None
+
+    def frame_id(self, name: str, node_id: int | None = None) -> int:
+        """Arbitration id of ``name`` for ``node_id`` (default: the DBC's, node id 1)."""
+        spec = self.spec(name)
+        return spec.frame_id if node_id is None else spec.frame_id_for(self._node(spec, node_id))
+
+    def identify(self, arbitration_id: int) -> tuple[str, int]:
+        """``(message name, node id)`` of an arbitration id; ProtocolError if unknown."""
+        if not isinstance(arbitration_id, int) or not 0 <= arbitration_id <= _MAX_STD_ID:
+            raise ProtocolError(f"frame {arbitration_id!r}: not a standard 11-bit arbitration id")
+        spec = self._by_class.get(arbitration_id >> _NODE_BITS)
+        if spec is None:
+            raise ProtocolError(f"frame {arbitration_id:#05x}: unknown ID (message class "
+                                f"{arbitration_id >> _NODE_BITS:#x} is not in the DBC)")
+        return spec.name, arbitration_id & _NODE_MASK
+
+    def data_id(self, name: str) -> int | None:
+        return self.spec(name).e2e_data_id
+
+    def choices(self, name: str, signal: str) -> dict[int, str]:
+        return dict(self._signal(self.spec(name), signal).choices)
+
+    def choice_value(self, name: str, signal: str, label: str) -> int:
+        sg = self._signal(self.spec(name), signal)
+        for k, v in sg.choices.items():
+            if v == label:
+                return k
+        raise ProtocolError(f"{name}: {label!r} is not a value of {signal} "
+                            f"(one of {', '.join(sg.choices.values())})")
+
+    def choice_label(self, name: str, signal: str, raw: int) -> str:
+        sg = self._signal(self.spec(name), signal)
+        try:
+            return sg.choices[int(raw)]
+        except (KeyError, TypeError, ValueError):
+            raise ProtocolError(f"{name}: {raw!r} is not in the value table of {signal}") from None
+
+    def _signal(self, spec: MessageSpec, signal: str) -> SignalSpec:
+        try:
+            return spec.by_name[signal]
+        except KeyError:
+            raise ProtocolError(f"{spec.name}: unknown signal {signal!r}") from None
+
+    @staticmethod
+    def _node(spec: MessageSpec, node_id: Any) -> int:
+        if node_id.__class__ is not int or not 0 <= node_id <= _NODE_MASK:
+            raise ProtocolError(f"{spec.name}: node id must be an int in 0..{_NODE_MASK}, got {node_id!r}")
+        return node_id
+
+    # ------------------------------------------------------------------ encode / decode
+    def encode(self, name: str, signals: Mapping[str, Any], node_id: int | None = None,
+               counter: int | None = None) -> tuple[int, bytes]:
+        """SI signal values -> ``(arbitration_id, 8 bytes)``. See the module doc for the rules."""
+        spec = self.messages.get(name)
+        if spec is None:
+            self.spec(name)  # raises
+        enc, _, n_enc = self._fast[name]
+        if node_id is None:
+            fid = spec.frame_id
+        else:
+            fid = spec.frame_id_for(self._node(spec, node_id))
+        try:
+            x = enc(signals)
+        except Exception:
+            raise self._diagnose(spec, signals) from None
+        extra = len(signals) - n_enc
+        if spec.e2e_data_id is None:
+            if extra:
+                raise self._diagnose(spec, signals)
+            return fid, x.to_bytes(8, "little")
+        # E2E protected: alive counter and CRC
+        given_crc = None
+        allow: frozenset[str] = frozenset()
+        if counter is None:
+            allow = frozenset((_CRC_SIGNAL, _COUNTER_SIGNAL))
+            if _COUNTER_SIGNAL not in signals:
+                raise ProtocolError(f"{name} ({fid:#05x}): E2E protected; pass counter= or an "
+                                    f"{_COUNTER_SIGNAL} signal")
+            counter = signals[_COUNTER_SIGNAL]
+            extra -= 1
+            if _CRC_SIGNAL in signals:
+                given_crc = signals[_CRC_SIGNAL]
+                extra -= 1
+        if extra:
+            raise self._diagnose(spec, signals, allow=allow)
+        if counter.__class__ is not int or not 0 <= counter <= 15:
+            raise ProtocolError(f"{name} ({fid:#05x}): alive counter must be an int in 0..15, "
+                                f"got {counter!r}")
+        data = (x | (counter << 8)).to_bytes(8, "little")
+        if given_crc is None:
+            crc = profile2_crc(data, spec.e2e_data_id)
+        else:
+            if given_crc.__class__ is not int or not 0 <= given_crc <= 255:
+                raise ProtocolError(f"{name} ({fid:#05x}): CRC must be an int in 0..255, "
+                                    f"got {given_crc!r}")
+            crc = given_crc
+        return fid, bytes((crc,)) + data[1:]
+
+    def decode(self, arbitration_id: int, data: bytes) -> Decoded:
+        """``(arbitration_id, bytes)`` -> ``Decoded(name, node_id, signals)`` (layout only, no CRC check)."""
+        entry = None
+        if arbitration_id.__class__ is int and 0 <= arbitration_id <= _MAX_STD_ID:
+            entry = self._dec_by_class.get(arbitration_id >> _NODE_BITS)
+        if entry is None:
+            self.identify(arbitration_id)  # raises with the reason
+        spec, dec = entry
+        try:
+            if len(data) == spec.length:
+                return _new_decoded(spec.name, arbitration_id & _NODE_MASK, dec(data))
+        except (_BadValue, TypeError):
+            pass  # the slow path below names the reason
+        return Decoded(spec.name, arbitration_id & _NODE_MASK,
+                       self._decode(spec, data, arbitration_id))
+
+    def decode_message(self, name: str, data: bytes) -> dict[str, Any]:
+        """Decode the payload of a known message (no ID needed)."""
+        spec = self.spec(name)
+        return self._decode(spec, data, spec.frame_id)
+
+    def _decode(self, spec: MessageSpec, data: bytes, fid: int) -> dict[str, Any]:
+        try:
+            if len(data) != spec.length:
+                raise ProtocolError(f"{spec.name} ({fid:#05x}): wrong length {len(data)}, "
+                                    f"expected {spec.length} bytes")
+            return self._fast[spec.name][1](data)
+        except _BadValue as exc:
+            sg = spec.by_name[exc.args[0]]
+            raw = self._raw_of(sg, data)
+            raise ProtocolError(f"{spec.name} ({fid:#05x}): signal {sg.name} raw value {raw} is outside "
+                                f"the DBC range [{sg.raw_min}, {sg.raw_max}]") from None
+        except TypeError as exc:
+            raise ProtocolError(f"{spec.name} ({fid:#05x}): data must be bytes, got "
+                                f"{type(data).__name__}") from exc
+
+    @staticmethod
+    def _raw_of(sg: SignalSpec, data: bytes) -> int:
+        r = (int.from_bytes(data, "little") >> sg.start) & ((1 << sg.length) - 1)
+        if sg.is_signed and r >> (sg.length - 1):
+            r -= 1 << sg.length
+        return r
+
+    def _diagnose(self, spec: MessageSpec, signals: Mapping[str, Any],
+                  allow: set[str] | frozenset[str] = frozenset()) -> ProtocolError:
+        """Slow path: find why ``signals`` cannot be encoded and say so."""
+        where = f"{spec.name} ({spec.frame_id:#05x})"
+        if not isinstance(signals, Mapping):
+            return ProtocolError(f"{where}: signals must be a mapping, got {type(signals).__name__}")
+        skip = {_CRC_SIGNAL, _COUNTER_SIGNAL} if spec.protected else set()
+        unknown = [k for k in signals if k not in spec.by_name]
+        if unknown:
+            return ProtocolError(f"{where}: unknown signal(s) {', '.join(map(repr, unknown))}")
+        extra = [k for k in signals if k in skip and k not in allow]
+        if extra:
+            return ProtocolError(f"{where}: {', '.join(extra)} are filled from counter=; do not pass them too")
+        missing = [sg.name for sg in spec.signals if sg.name not in skip and sg.name not in signals]
+        if missing:
+            return ProtocolError(f"{where}: missing signal(s) {', '.join(missing)}")
+        for sg in spec.signals:
+            if sg.name in skip:
+                continue
+            reason = self._value_problem(sg, signals[sg.name])
+            if reason:
+                return ProtocolError(f"{where}: signal {sg.name}: {reason}")
+        return ProtocolError(f"{where}: cannot encode {dict(signals)!r}")
+
+    @staticmethod
+    def _value_problem(sg: SignalSpec, v: Any) -> str | None:
+        if isinstance(v, str):
+            if not sg.choices:
+                return f"got the string {v!r} but the signal has no value table"
+            if v not in sg.choices.values():
+                return f"{v!r} is not in the value table ({', '.join(sg.choices.values())})"
+            return None
+        if not isinstance(v, (int, float)):
+            return f"value must be a number, got {type(v).__name__}"
+        if not math.isfinite(v):
+            return f"value {v!r} is not finite"
+        unit = f" {sg.unit}" if sg.unit else ""
+        if sg.is_float:
+            if abs(v) > _FLOAT32_MAX:
+                return f"value {v!r} exceeds the float32 range (+-{_FLOAT32_MAX:.6g})"
+            return None
+        tol = abs(sg.scale) * 1e-6
+        if sg.minimum is not None and v < sg.minimum - tol:
+            return f"value {v!r}{unit} is below the minimum {sg.minimum}{unit}"
+        if sg.maximum is not None and v > sg.maximum + tol:
+            return f"value {v!r}{unit} is above the maximum {sg.maximum}{unit}"
+        return None
+
+    # ------------------------------------------------------------------ E2E
+    def compute_crc(self, name: str, data: bytes) -> int:
+        spec = self.spec(name)
+        if spec.e2e_data_id is None:
+            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
+        if len(data) != spec.length:
+            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): wrong length {len(data)}, "
+                                f"expected {spec.length} bytes")
+        return profile2_crc(data, spec.e2e_data_id)
+
+    def check_e2e(self, name: str, data: bytes) -> bool:
+        """True iff ``data`` has the right length and its byte 0 is the profile-2 CRC of the rest."""
+        spec = self.spec(name)
+        if spec.e2e_data_id is None:
+            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
+        return len(data) == spec.length and profile2_crc(data, spec.e2e_data_id) == data[0]
+
+    def e2e_receiver(self, name: str, *, max_delta: int = 2, max_age_s: float | None = None,
+                     node_id: int | None = None) -> E2EReceiver:
+        spec = self.spec(name)
+        if spec.e2e_data_id is None:
+            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
+        label = spec.name if node_id is None else f"{spec.name} node {node_id}"
+        return E2EReceiver(spec.e2e_data_id, max_delta=max_delta, max_age_s=max_age_s,
+                           length=spec.length, name=label)
+
+    # ------------------------------------------------------------------ cantools reference path
+    def reference_encode(self, name: str, signals: Mapping[str, Any]) -> bytes:
+        """cantools' ``Message.encode`` (strict, scaling), errors mapped to ProtocolError."""
+        m = self._cantools.get(name)
+        if m is None:
+            self.spec(name)
+        try:
+            return bytes(m.encode(dict(signals), scaling=True, padding=False, strict=True))
+        except Exception as exc:
+            raise ProtocolError(f"{name} ({m.frame_id:#05x}): {exc}") from exc
+
+    def reference_decode(self, name: str, data: bytes) -> dict[str, Any]:
+        """cantools' ``Message.decode`` (raw value-table ints, like ``decode``)."""
+        m = self._cantools.get(name)
+        if m is None:
+            self.spec(name)
+        try:
+            return dict(m.decode(data, decode_choices=False, scaling=True))
+        except Exception as exc:
+            raise ProtocolError(f"{name} ({m.frame_id:#05x}): {exc}") from exc

@@ -1,0 +1,6 @@
+"""MCAP recording of bench runs: writer, reader, recovery."""
+
+from bench.recording.reader import RawFrame, Recording, read_recording
+from bench.recording.writer import EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC, RunWriter
+
+__all__ = ["EVENTS_TOPIC", "METRICS_TOPIC", "RAW_TOPIC", "RawFrame", "Recording", "RunWriter", "read_recording"]

@@ -1,0 +1,76 @@
+"""Read a bench MCAP recording back: raw frames, events, metadata, attachments, metrics."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from bench.errors import RecordingError
+from bench.recording.writer import EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC
+
+
+@dataclass(frozen=True, slots=True)
+class RawFrame:
+    """One recorded bus frame."""
+
+    log_time_ns: int
+    arbitration_id: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Everything a report needs, read from one MCAP file."""
+
+    path: Path
+    frames: list[RawFrame]
+    events: list[tuple[int, dict[str, Any]]]
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    metrics: dict[str, Any] | None
+    topics: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def run(self) -> dict[str, str]:
+        """The ``run`` metadata record (mode, transport, versions of the run)."""
+        return self.metadata.get("run", {})
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording written by :class:`bench.recording.writer.RunWriter`.
+
+    Raises :class:`RecordingError` naming the file when it is missing, not MCAP, or cut off (then
+    ``bench recover`` can rebuild it).
+    """
+    p = Path(path)
+    try:
+        with p.open("rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            if summary is None:
+                raise RecordingError(f"{p}: recording has no summary (cut off?); try `bench recover {p}`")
+            frames: list[RawFrame] = []
+            events: list[tuple[int, dict[str, Any]]] = []
+            metrics: dict[str, Any] | None = None
+            topics: dict[str, int] = {}
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                topics[channel.topic] = topics.get(channel.topic, 0) + 1
+                if channel.topic == RAW_TOPIC:
+                    obj = json.loads(message.data)
+                    frames.append(RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"])))
+                elif channel.topic == EVENTS_TOPIC:
+                    events.append((message.log_time, json.loads(message.data)))
+                elif channel.topic == METRICS_TOPIC:
+                    metrics = json.loads(message.data)
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    except FileNotFoundError as exc:
+        raise RecordingError(f"{p}: no such recording") from exc
+    except (McapError, ValueError, KeyError, OSError) as exc:
+        raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
+    return Recording(p, frames, events, metadata, attachments, metrics, topics)

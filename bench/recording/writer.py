@@ -1,0 +1,148 @@
+"""MCAP writer for bench runs.
+
+One run is one MCAP file (integer nanosecond log times):
+
+- ``/can/raw``: every frame seen on the bus, in arrival order (``{"id", "data", "dlc"}``, data as hex);
+- ``/can/<MessageName>``: the decoded signals of each frame (JSON, one JSON schema per message, so
+  Foxglove can plot them), with ``node_id``;
+- ``/bench/events``: run and fault events (``{"kind", ...}``);
+- ``/metrics``: the run's metrics, written once at the end;
+- metadata records ``run``, ``profile``, ``versions``; attachments ``profile.yaml`` and the DBC text.
+
+The writer never drops a frame it cannot decode: the raw frame is kept and a ``decode_error`` event
+says why. Chunks are small (``chunk_size``) so a killed writer loses little; ``bench recover`` rebuilds
+the index of a cut-off file.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+from mcap.writer import CompressionType, Writer
+
+from bench.errors import ProtocolError, RecordingError
+
+RAW_TOPIC = "/can/raw"
+EVENTS_TOPIC = "/bench/events"
+METRICS_TOPIC = "/metrics"
+DECODED_PREFIX = "/can/"
+
+_RAW_SCHEMA = {
+    "title": "CanFrame",
+    "type": "object",
+    "properties": {
+        "id": {"type": "integer", "description": "11-bit arbitration id"},
+        "dlc": {"type": "integer"},
+        "data": {"type": "string", "description": "payload, hex"},
+    },
+}
+_EVENT_SCHEMA = {
+    "title": "BenchEvent",
+    "type": "object",
+    "properties": {"kind": {"type": "string"}},
+    "additionalProperties": True,
+}
+_METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "additionalProperties": True}
+
+
+class FrameDecoder(Protocol):
+    """What the writer needs from the protocol codec."""
+
+    def decode(self, arbitration_id: int, data: bytes) -> Any:  # returns .name, .node_id, .signals
+        ...
+
+    def json_schema(self, name: str) -> dict[str, Any]:
+        ...
+
+
+class RunWriter:
+    """Writes one run to an MCAP file; use as a context manager or call :meth:`close`."""
+
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        *,
+        codec: FrameDecoder,
+        metadata: Mapping[str, Mapping[str, str]] = (),  # type: ignore[assignment]
+        attachments: Mapping[str, tuple[str, bytes]] = (),  # type: ignore[assignment]
+        chunk_size: int = 64 * 1024,
+    ) -> None:
+        self._own_stream = not hasattr(output, "write")
+        try:
+            self._stream: IO[bytes] = open(output, "wb") if self._own_stream else output  # type: ignore[arg-type]
+        except OSError as exc:
+            raise RecordingError(f"{output}: cannot open for writing: {exc.strerror}") from exc
+        self.path = Path(output) if self._own_stream else None
+        self._codec = codec
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="sea-bench")
+        self._raw_ch = self._channel(RAW_TOPIC, _RAW_SCHEMA)
+        self._event_ch = self._channel(EVENTS_TOPIC, _EVENT_SCHEMA)
+        self._metrics_ch = self._channel(METRICS_TOPIC, _METRICS_SCHEMA)
+        self._decoded: dict[str, int] = {}
+        self._seq = 0
+        self._last_t = 0
+        self.frames_written = 0
+        self.decode_errors = 0
+        self._closed = False
+        for name, data in dict(metadata).items():
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        for name, (media_type, blob) in dict(attachments).items():
+            self._writer.add_attachment(0, 0, name, media_type, blob)
+
+    def _channel(self, topic: str, schema: Mapping[str, Any]) -> int:
+        sid = self._writer.register_schema(
+            name=str(schema.get("title", topic)), encoding="jsonschema", data=json.dumps(schema).encode()
+        )
+        return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+    def _put(self, channel: int, log_time_ns: int, obj: Mapping[str, Any]) -> None:
+        self._seq += 1
+        self._last_t = max(self._last_t, log_time_ns)
+        self._writer.add_message(
+            channel, log_time_ns, json.dumps(obj, separators=(",", ":")).encode(), log_time_ns, self._seq
+        )
+
+    def frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
+        """Record one bus frame: raw, and decoded on its message topic when it decodes."""
+        self._put(self._raw_ch, log_time_ns, {"id": arbitration_id, "dlc": len(data), "data": data.hex()})
+        self.frames_written += 1
+        try:
+            decoded = self._codec.decode(arbitration_id, bytes(data))
+        except ProtocolError as exc:
+            self.decode_errors += 1
+            self.event(log_time_ns, "decode_error", id=arbitration_id, data=data.hex(), reason=str(exc))
+            return
+        ch = self._decoded.get(decoded.name)
+        if ch is None:
+            ch = self._channel(DECODED_PREFIX + decoded.name, self._codec.json_schema(decoded.name))
+            self._decoded[decoded.name] = ch
+        payload = dict(decoded.signals)
+        payload["node_id"] = decoded.node_id
+        self._put(ch, log_time_ns, payload)
+
+    def event(self, log_time_ns: int, kind: str, **fields: Any) -> None:
+        """Record a run or fault event (``kind`` plus JSON-serialisable fields)."""
+        self._put(self._event_ch, log_time_ns, {"kind": kind, **fields})
+
+    def close(self, metrics: Mapping[str, Any] | None = None) -> None:
+        """Write the metrics (if any), the summary and the index; close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if metrics is not None:
+                self._put(self._metrics_ch, self._last_t, metrics)
+            self._writer.finish()
+        finally:
+            if self._own_stream:
+                self._stream.close()
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,126 @@
+"""Judge a recording: metrics from its frames, pass/fail per limit of its profile, optional plot.
+
+Everything comes from the recording alone: the profile and the DBC are read from its attachments, so
+any run can be re-judged later, even after the profile or the DBC in the repo changed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.errors import RecordingError
+from bench.profiles import Limit, Profile, load_profile_text
+from bench.protocol import Codec
+from bench.recording.reader import Recording, read_recording
+from bench.report.metrics import compute_metrics
+from bench.report.plots import plot_run
+from bench.report.series import RunSeries, extract_series
+
+PROFILE_ATTACHMENT = "profile.yaml"
+DBC_ATTACHMENT = "sea_bench.dbc"
+TIMING_EVENT = "timing"
+
+
+@dataclass(frozen=True)
+class LimitResult:
+    """One limit, the measured value, and whether it held."""
+
+    limit: Limit
+    value: float
+    passed: bool
+
+
+@dataclass(frozen=True)
+class Report:
+    """Metrics and verdicts of one run."""
+
+    profile: str
+    metrics: dict[str, Any]
+    results: tuple[LimitResult, ...]
+
+    @property
+    def passed(self) -> bool:
+        """True when every limit holds (a run without limits passes)."""
+        return all(r.passed for r in self.results)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form (``bench sim --json`` / ``bench report --json``)."""
+        return {
+            "profile": self.profile,
+            "passed": self.passed,
+            "metrics": {k: _jsonable(v) for k, v in self.metrics.items()},
+            "limits": [
+                {"metric": r.limit.metric, "op": r.limit.op, "limit": r.limit.value,
+                 "value": _jsonable(r.value), "passed": r.passed}
+                for r in self.results
+            ],
+        }
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def judge_metrics(metrics: dict[str, Any], limits: tuple[Limit, ...], profile: str) -> Report:
+    """Apply the limits to the metrics (a metric that is missing or NaN fails its limit)."""
+    results = []
+    for lim in limits:
+        val = metrics.get(lim.metric, math.nan)
+        val = math.nan if val is None else float(val)
+        results.append(LimitResult(lim, val, lim.check(val)))
+    return Report(profile, metrics, tuple(results))
+
+
+def recording_profile(rec: Recording) -> Profile:
+    """The profile a recording was made with (from its attachment)."""
+    blob = rec.attachments.get(PROFILE_ATTACHMENT)
+    if blob is None:
+        raise RecordingError(f"{rec.path}: no {PROFILE_ATTACHMENT} attachment; not a bench recording")
+    return load_profile_text(blob.decode(), source=f"{rec.path}:{PROFILE_ATTACHMENT}")
+
+
+def recording_codec(rec: Recording) -> Codec:
+    """The codec of the DBC a recording was made with (from its attachment)."""
+    blob = rec.attachments.get(DBC_ATTACHMENT)
+    if blob is None:
+        raise RecordingError(f"{rec.path}: no {DBC_ATTACHMENT} attachment; not a bench recording")
+    return Codec.from_string(blob.decode())
+
+
+def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSeries:
+    """Per-tick series of a recording."""
+    return extract_series(
+        rec,
+        codec,
+        rate_hz=profile.controller.rate_hz,
+        k_nm_per_rad=profile.controller.model.k_nm_per_rad,
+        counts_per_rev=profile.rig.encoders.counts_per_rev,
+    )
+
+
+def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Report:
+    """Judge one recording against its profile's limits; write the plot to ``png`` if given."""
+    rec = read_recording(path)
+    profile = recording_profile(rec)
+    codec = recording_codec(rec)
+    series = recording_series(rec, profile, codec)
+    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s)
+    for _t, ev in rec.events:
+        if ev.get("kind") == TIMING_EVENT:
+            metrics.update({k: v for k, v in ev.items() if k != "kind"})
+    metrics["rejected_frames"] = metrics.get("rejected_frames", 0)
+    metrics["mode"] = rec.run.get("mode", "unknown")
+    if png is not None:
+        plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
+    return judge_metrics(metrics, profile.limits, profile.name)
+
+
+def report_json(report: Report) -> str:
+    """The report as indented JSON text."""
+    return json.dumps(report.as_dict(), indent=2, sort_keys=True)

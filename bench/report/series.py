@@ -1,0 +1,137 @@
+"""Turn a recording's raw frames into per-tick signal series for judging and plotting.
+
+The frames are walked in arrival order, so "the setpoint in effect at tick n" is the last valid
+TorqueSetpoint recorded before EncoderFeedback n: exactly what the driver saw in lockstep and offline
+runs. Measured spring torque is computed from the encoder counts with the controller's model stiffness,
+as on the rig; attached runs (no encoder frames from an emulator) use the driver's telemetry instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.control.estimator import theta_delta_from_counts
+from bench.errors import ProtocolError
+from bench.recording.reader import Recording
+
+
+@dataclass(frozen=True)
+class RunSeries:
+    """Signals of one run, all in SI units; ``t_s`` is tick time (tick index / control rate)."""
+
+    t_s: np.ndarray
+    tau_d_nm: np.ndarray
+    tau_s_nm: np.ndarray
+    tau_m_nm: np.ndarray  # command answering each tick (NaN where none was recorded)
+    active: np.ndarray
+    saturated: np.ndarray
+    truth_t_s: np.ndarray
+    truth_tau_s_nm: np.ndarray
+    truth_tau_d_nm: np.ndarray
+    truth_tau_ext_nm: np.ndarray
+    telemetry_t_s: np.ndarray
+    telemetry_tau_s_nm: np.ndarray
+    telemetry_v: np.ndarray
+    commands_without_encoder: int
+    source: str  # "encoders" or "telemetry"
+
+
+def _unwrap16(prev: int | None, seq: int) -> int:
+    if prev is None:
+        return seq
+    delta = (seq - prev) & 0xFFFF
+    if delta >= 0x8000:
+        delta -= 0x10000
+    return prev + delta
+
+
+def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int) -> RunSeries:
+    """Walk the recorded frames and build the run's per-tick series."""
+    dt = 1.0 / rate_hz
+    tau_d = 0.0
+    have_setpoint = False
+    tick_of_seq: dict[int, int] = {}
+    enc_ticks: list[int] = []
+    enc_tau_d: list[float] = []
+    enc_tau_s: list[float] = []
+    cmd: dict[int, tuple[float, bool, bool]] = {}
+    truth: list[tuple[float, float, float, float]] = []
+    tele: list[tuple[float, float, float]] = []
+    last_tick: int | None = None
+    orphan_cmds = 0
+    t0_ns = rec.frames[0].log_time_ns if rec.frames else 0
+    for fr in rec.frames:
+        try:
+            d = codec.decode(fr.arbitration_id, fr.data)
+        except ProtocolError:
+            continue
+        name, s = d.name, d.signals
+        if codec.messages[name].protected and not codec.check_e2e(name, fr.data):
+            continue  # a corrupt frame on the bus: recorded, never used
+        if name == "TorqueSetpoint":
+            tau_d = float(s["TauD"])
+            have_setpoint = True
+        elif name == "EncoderFeedback":
+            tick = _unwrap16(last_tick, int(s["Seq"]))
+            last_tick = tick
+            tick_of_seq[int(s["Seq"])] = tick
+            enc_ticks.append(tick)
+            enc_tau_d.append(tau_d if have_setpoint else math.nan)
+            th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
+            enc_tau_s.append(k_nm_per_rad * th)
+        elif name == "MotorCommand":
+            tick = tick_of_seq.get(int(s["EchoSeq"]))
+            if tick is None:
+                orphan_cmds += 1
+                continue
+            cmd[tick] = (float(s["TauM"]), bool(s["Active"]), bool(s["Saturated"]))
+        elif name == "PlantTruth":
+            t = (last_tick if last_tick is not None else 0) * dt
+            truth.append((t, float(s["TauSTrue"]), tau_d if have_setpoint else math.nan, float(s["TauExt"])))
+        elif name == "DriverTelemetry":
+            if last_tick is not None:
+                t = last_tick * dt
+            else:
+                t = (fr.log_time_ns - t0_ns) * 1e-9
+            tele.append((t, float(s["TauS"]), float(s["V"]), tau_d if have_setpoint else math.nan))
+    ticks = np.asarray(enc_ticks, dtype=np.int64)
+    if ticks.size:
+        ticks = ticks - ticks[0]
+        tau_m = np.array([cmd.get(t, (math.nan, False, False))[0] for t in enc_ticks])
+        active = np.array([cmd.get(t, (0.0, False, False))[1] for t in enc_ticks], dtype=bool)
+        sat = np.array([cmd.get(t, (0.0, False, False))[2] for t in enc_ticks], dtype=bool)
+        source = "encoders"
+        t_s = ticks * dt
+        tau_s = np.asarray(enc_tau_s)
+        tau_d_arr = np.asarray(enc_tau_d)
+    else:
+        source = "telemetry"
+        t_s = np.array([r[0] for r in tele])
+        tau_s = np.array([r[1] for r in tele])
+        tau_d_arr = np.array([r[3] for r in tele])
+        tau_m = np.full(t_s.shape, math.nan)
+        active = np.zeros(t_s.shape, bool)
+        sat = np.zeros(t_s.shape, bool)
+    tr = np.asarray(truth, dtype=float).reshape(-1, 4)
+    te = np.asarray(tele, dtype=float).reshape(-1, 4)
+    t_first = enc_ticks[0] * dt if enc_ticks else 0.0
+    return RunSeries(
+        t_s=t_s,
+        tau_d_nm=tau_d_arr,
+        tau_s_nm=tau_s,
+        tau_m_nm=tau_m,
+        active=active,
+        saturated=sat,
+        truth_t_s=tr[:, 0] - t_first,
+        truth_tau_s_nm=tr[:, 1],
+        truth_tau_d_nm=tr[:, 2],
+        truth_tau_ext_nm=tr[:, 3],
+        telemetry_t_s=te[:, 0] - t_first,
+        telemetry_tau_s_nm=te[:, 1],
+        telemetry_v=te[:, 2],
+        commands_without_encoder=orphan_cmds,
+        source=source,
+    )

@@ -1,0 +1,78 @@
+"""The bench node's frames, pure: parameters, driver control and the setpoint stream of a profile.
+
+The offline simulator and ``bench run`` both take their frames from here, so they send the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from bench.driver.core import PARAMS
+from bench.profiles import Profile
+from bench.protocol import AliveCounter, Codec, frames
+
+#: ParamSet order used to configure a driver from a profile (each answered by a ParamAck).
+PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWARD", "RATE_CUTOFF",
+               "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION")
+
+
+def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None) -> dict[str, float]:
+    """The driver parameters a profile asks for, by ParamSet name (SI values)."""
+    c = profile.controller
+    cutoff = c.rate_cutoff_hz if math.isfinite(c.rate_cutoff_hz) else 3.0e38
+    return {
+        "EPS_INV": c.eps_inv,
+        "TAU_MAX": c.tau_max if math.isfinite(c.tau_max) else PARAMS["TAU_MAX"][2],
+        "MODEL_J": c.model.J_kgm2,
+        "MODEL_B": c.model.b_nms,
+        "MODEL_K": c.model.k_nm_per_rad,
+        "FEEDFORWARD": 1.0 if c.feedforward else 0.0,
+        "RATE_CUTOFF": cutoff,
+        "COUNTS_PER_REV": float(profile.rig.encoders.counts_per_rev),
+        "SETPOINT_TIMEOUT": profile.timeouts.setpoint_s,
+        "ENCODER_TIMEOUT": profile.timeouts.encoder_s if encoder_timeout_s is None else encoder_timeout_s,
+        "TELEMETRY_DECIMATION": float(profile.telemetry_decimation),
+    }
+
+
+@dataclass
+class BenchFrames:
+    """Builds the bench's frames for one driver node (keeps the alive counters of each stream)."""
+
+    codec: Codec
+    profile: Profile
+    driver_node_id: int = 1
+
+    def __post_init__(self) -> None:
+        self._sp = AliveCounter()
+        self._ctl = AliveCounter()
+        self._par = AliveCounter()
+        self.setpoint_period_ticks = self.profile.setpoint_decimation
+        self.dt_s = self.profile.controller.dt_s
+        self._signal = self.profile.setpoint.signal
+
+    def params(self, *, encoder_timeout_s: float | None = None) -> list[tuple[str, tuple[int, bytes]]]:
+        """One ParamSet frame per driver parameter, with the parameter's name."""
+        vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s)
+        return [(name, frames.param_set(self.codec, name, vals[name], self._par.next(), node_id=self.driver_node_id))
+                for name in PARAM_ORDER]
+
+    def control(self, command: str) -> tuple[int, bytes]:
+        """A DriverControl frame (ENABLE, DISABLE, CLEAR_FAULT, ESTOP, NOP)."""
+        return frames.driver_control(self.codec, command, self._ctl.next(), node_id=self.driver_node_id)
+
+    def setpoint_value(self, k: int) -> tuple[float, float, float]:
+        """tau_d and its derivatives for setpoint k (time k * setpoint period), clipped to the frame's range."""
+        t = k * self.setpoint_period_ticks * self.dt_s
+        tau, dot, ddot = self._signal.evaluate(t)
+        return (_clip(tau, 32.767), _clip(dot, 1310.71), _clip(ddot, 131071.0))
+
+    def setpoint(self, k: int) -> tuple[int, bytes]:
+        """The TorqueSetpoint frame of setpoint k."""
+        tau, dot, ddot = self.setpoint_value(k)
+        return frames.torque_setpoint(self.codec, tau, dot, ddot, self._sp.next(), node_id=self.driver_node_id)
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else float(v))

@@ -1,0 +1,177 @@
+"""Offline closed loop: the plant, driver and bench nodes on an in-process bus, recorded to MCAP.
+
+Every frame is encoded with the DBC codec, recorded, and decoded again by its receivers, exactly as on
+a lockstep bus run (see ``docs/architecture.md``, "Tick semantics"): for tick n the bench sends the due
+setpoint, the plant sends EncoderFeedback n, the driver answers with MotorCommand n, and the plant
+integrates one control period with that command held. Log times are simulated time in integer
+nanoseconds (each frame 1 ns after the previous one within a tick, so the order is kept).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench import __version__
+from bench.driver.core import DriverConfig, DriverCore
+from bench.errors import RunError
+from bench.profiles import Profile, profile_to_dict
+from bench.protocol import Codec
+from bench.recording.writer import RunWriter
+from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT
+from bench.session import BenchFrames
+from plant_emulator.core import PlantConfig, PlantCore
+
+HEARTBEAT_PERIOD_S = 0.02
+
+
+class InProcessBus:
+    """A broadcast bus in one process: every frame is recorded and delivered to every other node.
+
+    Nodes implement ``on_frame(arbitration_id, data, now_s) -> [(id, data), ...]``; their answers are
+    sent on in FIFO order, like frames queued behind each other on a real bus.
+    """
+
+    def __init__(self, nodes: dict[str, Any], writer: RunWriter | None) -> None:
+        self.nodes = nodes
+        self.writer = writer
+        self.frames = 0
+        self._t_ns = 0
+
+    def send(self, sender: str, out: list[tuple[int, bytes]], now_s: float) -> None:
+        """Put ``out`` on the bus from ``sender`` at ``now_s`` and deliver everything that follows."""
+        queue = [(sender, fid, data) for fid, data in out]
+        base_ns = int(round(now_s * 1e9))
+        i = 0
+        while i < len(queue):
+            src, fid, data = queue[i]
+            i += 1
+            self._t_ns = max(self._t_ns + 1, base_ns)
+            self.frames += 1
+            if self.writer is not None:
+                self.writer.frame(self._t_ns, fid, data)
+            for name, node in self.nodes.items():
+                if name != src:
+                    for reply in node.on_frame(fid, data, now_s):
+                        queue.append((name, *reply))
+
+
+@dataclass(frozen=True)
+class SimOutcome:
+    """What an offline run produced."""
+
+    path: Path
+    ticks: int
+    frames: int
+    driver_state: str
+    param_results: dict[str, str]
+
+
+def recording_metadata(profile: Profile, codec: Codec, *, mode: str, transport: str) -> tuple[dict, dict]:
+    """Metadata records and attachments every bench recording carries."""
+    import cantools
+    import mcap
+    import numpy
+
+    profile_yaml = yaml.safe_dump(profile_to_dict(profile), sort_keys=False).encode()
+    meta = {
+        "run": {"mode": mode, "transport": transport, "profile": profile.name,
+                "protocol_version": str(codec.protocol_version)},
+        "profile": {"name": profile.name, "source": str(profile.source), "yaml": profile_yaml.decode()},
+        "versions": {"sea_bench": __version__, "cantools": cantools.__version__,
+                     "mcap": getattr(mcap, "__version__", "?"), "numpy": numpy.__version__},
+    }
+    attachments = {
+        PROFILE_ATTACHMENT: ("application/yaml", profile_yaml),
+        DBC_ATTACHMENT: ("text/plain", codec.dbc_text.encode()),
+    }
+    return meta, attachments
+
+
+class _BenchListener:
+    """The bench node on the in-process bus: collects ParamAcks and driver heartbeats."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.acks: dict[str, str] = {}
+        self._ack_id = codec.frame_id("ParamAck", 1)
+
+    def on_frame(self, arbitration_id: int, data: bytes, now_s: float) -> list:
+        if arbitration_id == self._ack_id:
+            from bench.protocol import frames
+
+            f = frames.parse_param_ack(self.codec, data)
+            self.acks[f.param_name or str(f.param_id)] = f.result
+        return []
+
+
+def simulate(profile: Profile, output: str | Path, *, codec: Codec | None = None) -> SimOutcome:
+    """Run ``profile`` offline and record it to ``output`` (MCAP). Returns a summary."""
+    codec = codec or Codec.load()
+    out_path = Path(output)
+    meta, attachments = recording_metadata(profile, codec, mode="offline", transport="in-process")
+    plant = PlantCore(codec, PlantConfig.from_profile(profile))
+    driver = DriverCore(codec, DriverConfig(control_rate_hz=profile.controller.rate_hz))
+    bench = _BenchListener(codec)
+    bf = BenchFrames(codec, profile)
+    with RunWriter(out_path, codec=codec, metadata=meta, attachments=attachments) as writer:
+        bus = InProcessBus({"bench": bench, "driver": driver, "plant": plant}, writer)
+        run_sequence(bus, bench, driver, plant, bf, profile, writer)
+        writer.event(int(round(profile.duration_s * 1e9)), "run_end", ticks=profile.n_ticks)
+    bad = {k: v for k, v in bench.acks.items() if v != "OK"}
+    if bad:
+        raise RunError(f"{profile.name}: driver refused parameters {bad}")
+    return SimOutcome(out_path, profile.n_ticks, bus.frames, driver.state, dict(bench.acks))
+
+
+def run_sequence(bus: InProcessBus, bench: _BenchListener, driver: DriverCore, plant: PlantCore,
+                 bf: BenchFrames, profile: Profile, writer: RunWriter) -> None:
+    """Configure, enable, run every tick, disable: the same sequence ``bench run`` puts on the bus."""
+    dt = profile.controller.dt_s
+    for _name, frame in bf.params():
+        bus.send("bench", [frame], 0.0)
+    bus.send("bench", [bf.control("ENABLE")], 0.0)
+    m = bf.setpoint_period_ticks
+    next_hb = 0.0
+    for n in range(profile.n_ticks):
+        t = n * dt
+        if n % m == 0:
+            bus.send("bench", [bf.setpoint(n // m)], t)
+        bus.send("plant", plant.emit(), t)
+        if t >= next_hb:
+            next_hb += HEARTBEAT_PERIOD_S
+            bus.send("driver", driver.poll(t), t)
+            bus.send("plant", plant.heartbeat(t), t)
+        for t_ev, kind, detail in _drain(driver.events):
+            writer.event(int(round(t_ev * 1e9)), kind, node="driver", **detail)
+        plant.advance()
+    t_end = profile.n_ticks * dt
+    bus.send("bench", [bf.control("DISABLE")], t_end)
+    for t_ev, kind, detail in _drain(driver.events) + _drain(plant.events):
+        writer.event(int(round(t_ev * 1e9)), kind, **detail)
+
+
+def _drain(events: list) -> list:
+    out = list(events)
+    events.clear()
+    return out
+
+
+def default_output(profile: Profile, mode: str, directory: str | Path = "runs") -> Path:
+    """``runs/<profile>-<mode>-<UTC time>.mcap`` (the directory is created)."""
+    import datetime
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    return d / f"{profile.name}-{mode}-{stamp}.mcap"
+
+
+def metrics_json(metrics: dict[str, Any]) -> str:
+    """Metrics as compact JSON (NaN -> null)."""
+    return json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()})

@@ -1,0 +1,224 @@
+"""Transport: the one place that imports python-can.
+
+A :class:`BusConfig` is resolved once from CLI options, python-can's config files and ``CAN_*``
+environment variables (python-can's own precedence: explicit options first), and falls back to the
+host-local bus: python-can ``udp_multicast`` on an interface-local IPv6 group (``ff11::/16``) with
+``hop_limit=0``, which crosses processes on one host and never leaves it. Each run gets its own group
+and port so two runs on one host never hear each other. For the host-local bus this module refuses any
+group outside ``ff11::/16``: python-can's default group and hop limit reach the LAN.
+
+:class:`Bus` wraps a python-can bus with the two calls the roles need, ``send(id, data)`` and
+``recv(timeout) -> Frame | None``, with frames as plain ``(timestamp_s, arbitration_id, data)``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import secrets
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import can
+
+from bench.errors import ConfigError, TransportError
+
+HOST_LOCAL = "udp_multicast"
+_HOST_LOCAL_NET = ipaddress.ip_network("ff11::/16")
+_GROUP_PREFIX = "ff11::5ea"  # 'SEA'; the run token fills the low 32 bits
+_PORT_BASE = 43200
+_PORT_SPAN = 2000
+
+
+class Frame(NamedTuple):
+    """One received CAN frame (timestamp in seconds, the receiver's clock)."""
+
+    timestamp_s: float
+    arbitration_id: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """A resolved, validated bus configuration (hand it to :func:`open_bus`)."""
+
+    interface: str
+    channel: str
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    port: int | None = None
+    extra: tuple[tuple[str, Any], ...] = field(default=())
+
+    @property
+    def host_local(self) -> bool:
+        """True for the host-local multicast bus."""
+        return self.interface == HOST_LOCAL
+
+    def describe(self) -> str:
+        """One line for logs and recordings."""
+        s = f"{self.interface}:{self.channel}"
+        if self.port is not None:
+            s += f" port {self.port}"
+        if self.bitrate:
+            s += f" {self.bitrate} bit/s"
+        if self.fd:
+            s += f" FD (data {self.data_bitrate or '?'} bit/s)"
+        return s
+
+    def cli_args(self) -> list[str]:
+        """The options that make a child process open the same bus."""
+        args = ["--interface", self.interface, "--channel", self.channel]
+        if self.port is not None:
+            args += ["--port", str(self.port)]
+        if self.bitrate:
+            args += ["--bitrate", str(self.bitrate)]
+        if self.fd:
+            args += ["--fd"]
+        if self.data_bitrate:
+            args += ["--data-bitrate", str(self.data_bitrate)]
+        return args
+
+
+def host_local_channel(token: int | None = None) -> tuple[str, int]:
+    """A fresh interface-local group and port for one run (random unless ``token`` is given)."""
+    tok = secrets.randbits(32) if token is None else token & 0xFFFFFFFF
+    group = f"{_GROUP_PREFIX}:{tok >> 16:x}:{tok & 0xFFFF:x}"
+    return group, _PORT_BASE + tok % _PORT_SPAN
+
+
+def _check_host_local(channel: str) -> None:
+    try:
+        addr = ipaddress.ip_address(channel)
+    except ValueError as exc:
+        raise ConfigError(f"{channel!r} is not an IPv6 multicast group", field="--channel") from exc
+    if addr not in _HOST_LOCAL_NET:
+        raise ConfigError(
+            f"{channel} is outside ff11::/16: the host-local bus only uses interface-local groups "
+            "(hop_limit=0), so its traffic never leaves this host",
+            field="--channel",
+        )
+
+
+def _positive_int(name: str, val: Any) -> int | None:
+    if val is None:
+        return None
+    try:
+        out = int(val)
+    except (TypeError, ValueError):
+        out = 0
+    if out <= 0:
+        raise ConfigError(f"must be a positive integer, got {val!r}", field="--" + name.replace("_", "-"))
+    return out
+
+
+def resolve_bus_config(
+    interface: str | None = None,
+    channel: str | None = None,
+    bitrate: int | None = None,
+    fd: bool | None = None,
+    data_bitrate: int | None = None,
+    port: int | None = None,
+    *,
+    config_file: str | None = None,
+    context: str | None = None,
+) -> BusConfig:
+    """Resolve the bus once: explicit options, then python-can config/env, then the host-local default."""
+    given: dict[str, Any] = {}
+    for key, val in (("interface", interface), ("channel", channel), ("bitrate", bitrate),
+                     ("fd", fd), ("data_bitrate", data_bitrate)):
+        if val is not None:
+            given[key] = val
+    try:
+        merged = dict(can.util.load_config(path=config_file, config=given, context=context))
+    except can.CanInterfaceNotImplementedError as exc:
+        if "interface" in given or '"None"' not in str(exc):
+            raise ConfigError(f"invalid CAN configuration: {exc}", field="--interface") from exc
+        merged = dict(given)  # nothing configured anywhere: the host-local default below
+    except (can.CanError, ValueError, KeyError) as exc:
+        raise ConfigError(f"invalid CAN configuration: {exc}", field="--interface") from exc
+    iface = merged.pop("interface", None) or HOST_LOCAL
+    chan = merged.pop("channel", None)
+    br = merged.pop("bitrate", None)
+    use_fd = bool(merged.pop("fd", False))
+    dbr = merged.pop("data_bitrate", None)
+    merged.pop("auto_reset", None)
+    if iface == HOST_LOCAL:
+        if chan is None:
+            chan, auto_port = host_local_channel()
+            port = port if port is not None else auto_port
+        _check_host_local(str(chan))
+        port = port if port is not None else _PORT_BASE
+        if not 1024 <= port <= 65535:
+            raise ConfigError(f"port {port} out of range 1024..65535", field="--port")
+    elif chan is None:
+        raise ConfigError(f"interface {iface!r} needs a channel (-c/--channel, e.g. vcan0)", field="--channel")
+    br, dbr = _positive_int("bitrate", br), _positive_int("data_bitrate", dbr)
+    return BusConfig(
+        interface=str(iface),
+        channel=str(chan),
+        bitrate=br,
+        fd=use_fd,
+        data_bitrate=dbr,
+        port=port if iface == HOST_LOCAL else None,
+        extra=tuple(sorted((k, v) for k, v in merged.items() if v is not None)),
+    )
+
+
+class Bus:
+    """A python-can bus behind the bench's two-call seam."""
+
+    def __init__(self, bus: can.BusABC, config: BusConfig) -> None:
+        self._bus = bus
+        self.config = config
+
+    def send(self, arbitration_id: int, data: bytes) -> None:
+        """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it)."""
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                          is_fd=self.config.fd and len(data) > 8)
+        try:
+            self._bus.send(msg)
+        except can.CanError as exc:
+            raise TransportError(f"send 0x{arbitration_id:03X} on {self.config.describe()}: {exc}") from exc
+
+    def recv(self, timeout_s: float | None) -> Frame | None:
+        """The next frame, or None after ``timeout_s`` (None: block)."""
+        try:
+            msg = self._bus.recv(timeout_s)
+        except can.CanError as exc:
+            raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return None
+        return Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+
+    def close(self) -> None:
+        """Shut the bus down (idempotent)."""
+        try:
+            self._bus.shutdown()
+        except can.CanError:
+            pass
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_bus(config: BusConfig) -> Bus:
+    """Open the bus described by ``config``."""
+    kwargs: dict[str, Any] = dict(config.extra)
+    if config.host_local:
+        _check_host_local(config.channel)
+        kwargs.update(port=config.port, hop_limit=0, fd=config.fd)
+    else:
+        if config.bitrate:
+            kwargs["bitrate"] = config.bitrate
+        if config.fd:
+            kwargs["fd"] = True
+            if config.data_bitrate:
+                kwargs["data_bitrate"] = config.data_bitrate
+    try:
+        bus = can.Bus(interface=config.interface, channel=config.channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        raise TransportError(f"cannot open {config.describe()}: {exc}") from exc
+    return Bus(bus, config)

@@ -1,0 +1,196 @@
+"""The plant emulator's logic, pure: the SEA rig with encoders and disturbances behind CAN frames.
+
+:class:`PlantCore` holds the rig state and its own simulated time ``t_s``. It never reads a clock:
+the caller decides when time advances (offline and lockstep: a whole tick after each command;
+realtime: up to the wall-clock instant at which a command arrived, see :meth:`integrate_to`).
+
+Per tick n (t_n = n * dt): :meth:`emit` sends EncoderFeedback(seq = n mod 2^16) of the state at t_n
+(plus PlantTruth every ``truth_decimation`` ticks); a valid MotorCommand echoing a recent seq sets the
+motor torque, held (zero-order hold) until the next one, delayed by ``transport_delay_ticks`` ticks if
+asked. Without a valid command for ``command_timeout_s`` the motor torque is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from bench.protocol import AliveCounter, Codec, Verdict, frames
+from plant_emulator.disturbances import DisturbanceSet
+from plant_emulator.encoders import Encoder
+from plant_emulator.integrator import rk4_step
+from plant_emulator.models import (
+    LockedParams,
+    WeightedLinkParams,
+    equilibrium_state,
+    joint_state,
+    model_for,
+    motor_angle,
+    spring_torque,
+)
+
+Out = list[tuple[int, bytes]]
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the emulator needs, resolved from a profile."""
+
+    params: LockedParams | WeightedLinkParams
+    dt_s: float
+    substeps: int
+    counts_per_rev: int
+    motor_noise_counts: float
+    joint_noise_counts: float
+    seed: int
+    disturbance_specs: tuple[Any, ...]
+    duration_s: float
+    initial_spring_torque_nm: float
+    command_timeout_s: float
+    transport_delay_ticks: int
+    truth_decimation: int
+    driver_node_id: int = 1
+    heartbeat_period_s: float = 0.02
+
+    @classmethod
+    def from_profile(cls, profile: Any, driver_node_id: int = 1) -> PlantConfig:
+        """Resolve the plant's configuration from a validated :class:`bench.profiles.Profile`."""
+        r = profile.rig
+        if r.kind == "locked":
+            params: LockedParams | WeightedLinkParams = LockedParams(r.J_kgm2, r.b_nms, r.k_nm_per_rad)
+        else:
+            params = WeightedLinkParams(
+                J_kgm2=r.J_kgm2, b_nms=r.b_nms, k_nm_per_rad=r.k_nm_per_rad, link_mass_kg=r.link_mass_kg,
+                link_length_m=r.link_length_m, link_inertia_kgm2=r.link_inertia_kgm2,
+                joint_damping_nms=r.joint_damping_nms, joint_coulomb_nm=r.joint_coulomb_nm,
+                gravity_mps2=r.gravity_mps2)
+        e = r.encoders
+        return cls(params=params, dt_s=profile.controller.dt_s, substeps=r.substeps,
+                   counts_per_rev=e.counts_per_rev, motor_noise_counts=e.motor_noise_counts,
+                   joint_noise_counts=e.joint_noise_counts, seed=e.seed,
+                   disturbance_specs=tuple(profile.disturbances), duration_s=profile.duration_s,
+                   initial_spring_torque_nm=r.initial_spring_torque_nm,
+                   command_timeout_s=profile.timeouts.command_s,
+                   transport_delay_ticks=profile.controller.transport_delay_ticks,
+                   truth_decimation=profile.truth_decimation, driver_node_id=driver_node_id)
+
+
+class PlantCore:
+    """The emulated rig as a bus node."""
+
+    node_name = "PLANT"
+
+    def __init__(self, codec: Codec, config: PlantConfig) -> None:
+        self.codec = codec
+        self.cfg = c = config
+        self.f = model_for(c.params)
+        self.x = tuple(float(v) for v in equilibrium_state(c.params, c.initial_spring_torque_nm))
+        self.tick = 0
+        self.t_s = 0.0
+        n_ticks = int(math.ceil(c.duration_s / c.dt_s)) + 16
+        self.motor_encoder = Encoder(c.counts_per_rev, c.motor_noise_counts, seed=2 * c.seed)
+        self.joint_encoder = Encoder(c.counts_per_rev, c.joint_noise_counts, seed=2 * c.seed + 1)
+        self.motor_encoder.prepare(n_ticks)
+        self.joint_encoder.prepare(n_ticks)
+        dist = DisturbanceSet.from_specs(list(c.disturbance_specs), c.duration_s)
+        self.disturbance = None if dist.is_empty else dist
+        self.node_id = codec.node_ids[self.node_name]
+        self.state = "RUNNING"
+        self.tau_m = 0.0
+        self._pending: deque[tuple[int, float]] = deque()  # (apply from tick, tau) for transport delay
+        self._last_cmd_s: float | None = None
+        self.command_timeouts = 0
+        self.late_cycles = 0
+        self.stale_commands = 0
+        self.events: list[tuple[float, str, dict[str, Any]]] = []
+        self._enc_counter = AliveCounter()
+        self._hb_counter = AliveCounter()
+        self._last_hb_s = -math.inf
+        self._cmd_id = codec.frame_id("MotorCommand", c.driver_node_id)
+        self._rx_cmd = codec.e2e_receiver("MotorCommand", node_id=c.driver_node_id)
+        self._timed_out = False
+        self.last_command_seq: int | None = None
+
+    # ---------------------------------------------------------------- outputs
+    def emit(self) -> Out:
+        """Frames of the current tick: EncoderFeedback, and PlantTruth every ``truth_decimation`` ticks."""
+        c = self.cfg
+        n = self.tick
+        q, q_dot = joint_state(self.x)
+        out = [frames.encoder_feedback(
+            self.codec, n & 0xFFFF, self.motor_encoder.counts(motor_angle(self.x), n),
+            self.joint_encoder.counts(q, n), self._enc_counter.next(), node_id=c.driver_node_id)]
+        if n % c.truth_decimation == 0:
+            tau_ext = self.disturbance.torque(self.t_s, q, q_dot) if self.disturbance is not None else 0.0
+            out.append(frames.plant_truth(
+                self.codec, _clip(spring_torque(self.x, c.params), 32.767), q,
+                _clip(q_dot, 32.767), _clip(tau_ext, 32.767), node_id=c.driver_node_id))
+        return out
+
+    def heartbeat(self, now_s: float) -> Out:
+        """The plant's heartbeat frame when it is due at ``now_s``."""
+        if now_s - self._last_hb_s < self.cfg.heartbeat_period_s:
+            return []
+        self._last_hb_s = now_s
+        fault = "COMMAND_TIMEOUT" if self._timed_out else "NONE"
+        return [frames.heartbeat(self.codec, self.node_id, self.state, fault, self._hb_counter.next(),
+                                 rejected_frames=self._rx_cmd.rejected + self.stale_commands,
+                                 late_cycles=self.late_cycles)]
+
+    # ---------------------------------------------------------------- inputs
+    def on_frame(self, arbitration_id: int, data: bytes, now_s: float, received_s: float | None = None) -> Out:
+        """Take a MotorCommand (others are ignored). Returns frames to send (none)."""
+        if arbitration_id != self._cmd_id:
+            return []
+        if self._rx_cmd.check(data, now_s, received_s) is not Verdict.OK:
+            return []
+        s = self.codec.decode(arbitration_id, data).signals
+        echo = s["EchoSeq"]
+        age = (self.tick - echo) & 0xFFFF
+        if age > 2:  # answers a tick that is not the current or the previous one: stale
+            self.stale_commands += 1
+            return []
+        tau = float(s["TauM"])
+        self.last_command_seq = echo
+        self._last_cmd_s = now_s
+        d = self.cfg.transport_delay_ticks
+        if d:
+            self._pending.append((self.tick + d, tau))
+        else:
+            self.tau_m = tau
+        self._timed_out = False
+        return []
+
+    # ---------------------------------------------------------------- time
+    def _effective_tau(self, now_s: float) -> float:
+        while self._pending and self._pending[0][0] <= self.tick:
+            self.tau_m = self._pending.popleft()[1]
+        last = self._last_cmd_s
+        if last is None or now_s - last > self.cfg.command_timeout_s:
+            if not self._timed_out and last is not None:
+                self.command_timeouts += 1
+                self.events.append((now_s, "command_timeout", {"last_command_s": last}))
+            self._timed_out = last is not None
+            return 0.0
+        return self.tau_m
+
+    def integrate_to(self, t_s: float) -> None:
+        """Integrate from ``t_s`` now to ``t_s`` with the motor torque in effect (zero-order hold)."""
+        h = t_s - self.t_s
+        if h <= 0.0:
+            return
+        tau = self._effective_tau(self.t_s)
+        substeps = max(1, int(math.ceil(self.cfg.substeps * h / self.cfg.dt_s - 1e-9)))
+        self.x = rk4_step(self.f, self.t_s, self.x, tau, self.cfg.params, h, substeps, self.disturbance)
+        self.t_s = t_s
+
+    def advance(self) -> None:
+        """Integrate to the next tick boundary and make it the current tick."""
+        self.integrate_to((self.tick + 1) * self.cfg.dt_s)
+        self.tick += 1
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)

@@ -1,0 +1,33 @@
+# Paper Sect. VI, Fig. 5 (bottom): steady-state torque on the weighted link while a human
+# actively perturbs the output link; "error of less than 0.2 N m throughout operation".
+name: hold_push
+description: >-
+  Weighted link, constant 2 N m for 4 s with explicit half-sine and trapezoid pushes
+  and a hand grabbing and wiggling the link.
+duration_s: 4.0
+rig:
+  kind: weighted_link
+  J_kgm2: 0.025
+  b_nms: 1.0
+  k_nm_per_rad: 300.0
+  link_mass_kg: 4.536
+  link_length_m: 0.3048
+  initial_spring_torque_nm: 2.0
+controller:
+  eps_inv: 900.0
+  tau_max: 30.0
+  feedforward: false
+  rate_hz: 5000.0
+setpoint:
+  rate_hz: 1000.0
+  signal: {type: constant, value_nm: 2.0}
+disturbances:
+  - {type: push, t_s: 0.5, peak_nm: 2.0, duration_s: 0.2, shape: half_sine}
+  - {type: push, t_s: 1.2, peak_nm: -1.5, duration_s: 0.4, shape: trapezoid, ramp_s: 0.1}
+  - {type: push, t_s: 1.9, peak_nm: 3.0, duration_s: 0.15, shape: half_sine}
+  - {type: grab, t_start_s: 2.5, t_end_s: 3.5, stiffness_nm_per_rad: 20.0, damping_nms: 0.5,
+     hand_amplitude_rad: 0.1, hand_freq_hz: 1.5, hand_offset_rad: 0.0}
+# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
+# integrates the offline simulator. Keep all limits here, in this one block.
+limits:
+  max_error_nm: "<= 0.2"

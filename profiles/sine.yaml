@@ -1,0 +1,24 @@
+# Paper Sect. VI, Fig. 4 (top): sine tracking on a locked output, 1/eps = 900.
+name: sine
+description: >-
+  Locked output, 3 N m amplitude 1 Hz sine for 2 s, 1/eps = 900, no feedforward
+  (the paper's controller treats tau_d as constant, eq. (46)).
+duration_s: 2.0
+rig:
+  kind: locked
+  J_kgm2: 0.025
+  b_nms: 1.0
+  k_nm_per_rad: 300.0
+controller:
+  eps_inv: 900.0
+  tau_max: 30.0
+  feedforward: false
+  rate_hz: 5000.0
+setpoint:
+  rate_hz: 1000.0
+  signal: {type: sine, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0}
+# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
+# integrates the offline simulator. Keep all limits here, in this one block.
+limits:
+  rms_error_nm: "<= 0.2"
+  max_error_nm: "<= 0.5"

@@ -1,0 +1,22 @@
+# Paper Sect. VI, Fig. 4: square wave tracking on a locked output, 1/eps = 900.
+name: square
+description: >-
+  Locked output, +-3 N m 1 Hz square wave (50 % duty) for 2 s, 1/eps = 900.
+duration_s: 2.0
+rig:
+  kind: locked
+  J_kgm2: 0.025
+  b_nms: 1.0
+  k_nm_per_rad: 300.0
+controller:
+  eps_inv: 900.0
+  tau_max: 30.0
+  feedforward: false
+  rate_hz: 5000.0
+setpoint:
+  rate_hz: 1000.0
+  signal: {type: square, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0, duty: 0.5}
+# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
+# integrates the offline simulator. Keep all limits here, in this one block.
+limits:
+  rms_error_nm: "<= 1.0"

@@ -1,0 +1,34 @@
+# Paper Sect. VI, Fig. 5 (top and middle): free output with a 10 lb weight on a 1 ft link
+# (unmodelled by the controller), sine tracking while a "human" pushes the link.
+name: weighted_sine
+description: >-
+  Weighted link (4.536 kg at 0.3048 m), 3 N m 1 Hz sine for 4 s with seeded random
+  human-like pushes (1-3 N m, 0.1-0.4 s); paper reports error < 0.2 N m.
+duration_s: 4.0
+rig:
+  kind: weighted_link
+  J_kgm2: 0.025
+  b_nms: 1.0
+  k_nm_per_rad: 300.0
+  link_mass_kg: 4.536
+  link_length_m: 0.3048
+  link_inertia_kgm2: 0.0
+  joint_damping_nms: 0.05
+  joint_coulomb_nm: 0.0
+  gravity_mps2: 9.80665
+controller:
+  eps_inv: 900.0
+  tau_max: 30.0
+  feedforward: false
+  rate_hz: 5000.0
+setpoint:
+  rate_hz: 1000.0
+  signal: {type: sine, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0}
+disturbances:
+  - {type: random_pushes, seed: 42, rate_hz: 1.0, peak_nm: [1.0, 3.0], duration_s: [0.1, 0.4],
+     shape: half_sine, t_start_s: 0.5, t_end_s: 3.5}
+# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
+# integrates the offline simulator. Keep all limits here, in this one block.
+limits:
+  max_error_nm: "<= 0.2"
+  fraction_below_0p1_nm: ">= 0.9"
