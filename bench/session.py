@@ -17,7 +17,8 @@ PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWA
                "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION")
 
 
-def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None) -> dict[str, float]:
+def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
+                  setpoint_timeout_s: float | None = None) -> dict[str, float]:
     """The driver parameters a profile asks for, by ParamSet name (SI values)."""
     c = profile.controller
     cutoff = c.rate_cutoff_hz if math.isfinite(c.rate_cutoff_hz) else 3.0e38
@@ -30,7 +31,7 @@ def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None) -
         "FEEDFORWARD": 1.0 if c.feedforward else 0.0,
         "RATE_CUTOFF": cutoff,
         "COUNTS_PER_REV": float(profile.rig.encoders.counts_per_rev),
-        "SETPOINT_TIMEOUT": profile.timeouts.setpoint_s,
+        "SETPOINT_TIMEOUT": profile.timeouts.setpoint_s if setpoint_timeout_s is None else setpoint_timeout_s,
         "ENCODER_TIMEOUT": profile.timeouts.encoder_s if encoder_timeout_s is None else encoder_timeout_s,
         "TELEMETRY_DECIMATION": float(profile.telemetry_decimation),
     }
@@ -52,9 +53,10 @@ class BenchFrames:
         self.dt_s = self.profile.controller.dt_s
         self._signal = self.profile.setpoint.signal
 
-    def params(self, *, encoder_timeout_s: float | None = None) -> list[tuple[str, tuple[int, bytes]]]:
-        """One ParamSet frame per driver parameter, with the parameter's name."""
-        vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s)
+    def params(self, *, encoder_timeout_s: float | None = None,
+               setpoint_timeout_s: float | None = None) -> list[tuple[str, tuple[int, bytes]]]:
+        """One ParamSet frame per driver parameter (timeouts may be overridden), with its name."""
+        vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s, setpoint_timeout_s=setpoint_timeout_s)
         return [(name, frames.param_set(self.codec, name, vals[name], self._par.next(), node_id=self.driver_node_id))
                 for name in PARAM_ORDER]
 

@@ -14,6 +14,8 @@ group outside ``ff11::/16``: python-can's default group and hop limit reach the 
 from __future__ import annotations
 
 import ipaddress
+import os
+import socket
 import secrets
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -27,6 +29,7 @@ _HOST_LOCAL_NET = ipaddress.ip_network("ff11::/16")
 _GROUP_PREFIX = "ff11::5ea"  # 'SEA'; the run token fills the low 32 bits
 _PORT_BASE = 43200
 _PORT_SPAN = 2000
+RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
 
 
 class Frame(NamedTuple):
@@ -204,13 +207,19 @@ class Bus:
         self.close()
 
 
-def open_bus(config: BusConfig) -> Bus:
-    """Open the bus described by ``config``."""
+def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
+    """Open the bus described by ``config``.
+
+    ``receive_own``: also receive the frames this bus sends (the recorder wants every frame). The
+    host-local bus always loops its own frames back; other interfaces are asked to.
+    """
     kwargs: dict[str, Any] = dict(config.extra)
     if config.host_local:
         _check_host_local(config.channel)
         kwargs.update(port=config.port, hop_limit=0, fd=config.fd)
     else:
+        if receive_own:
+            kwargs["receive_own_messages"] = True
         if config.bitrate:
             kwargs["bitrate"] = config.bitrate
         if config.fd:
@@ -221,4 +230,35 @@ def open_bus(config: BusConfig) -> Bus:
         bus = can.Bus(interface=config.interface, channel=config.channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise TransportError(f"cannot open {config.describe()}: {exc}") from exc
+    _grow_receive_buffer(bus)
     return Bus(bus, config)
+
+
+def _grow_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER_BYTES) -> int | None:
+    """Enlarge the kernel receive buffer of a socket-based bus so bursts are not dropped.
+
+    The default (about 200 kB, a few hundred frames) overflows when a 5 kHz loop's receiver is
+    descheduled for a few milliseconds. Returns the buffer size obtained, or None (not a socket bus).
+    """
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        sock = socket.socket(fileno=os.dup(fd))
+    except OSError:
+        return None
+    try:
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if opt is None:
+                continue
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                break
+            except OSError:
+                continue
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    finally:
+        sock.close()

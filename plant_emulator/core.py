@@ -102,13 +102,14 @@ class PlantCore:
         self._pending: deque[tuple[int, float]] = deque()  # (apply from tick, tau) for transport delay
         self._last_cmd_s: float | None = None
         self.command_timeouts = 0
+        self.commands_applied = 0
         self.late_cycles = 0
         self.stale_commands = 0
         self.events: list[tuple[float, str, dict[str, Any]]] = []
         self._enc_counter = AliveCounter()
         self._hb_counter = AliveCounter()
         self._last_hb_s = -math.inf
-        self._cmd_id = codec.frame_id("MotorCommand", c.driver_node_id)
+        self.command_frame_id = codec.frame_id("MotorCommand", c.driver_node_id)
         self._rx_cmd = codec.e2e_receiver("MotorCommand", node_id=c.driver_node_id)
         self._timed_out = False
         self.last_command_seq: int | None = None
@@ -136,13 +137,18 @@ class PlantCore:
         self._last_hb_s = now_s
         fault = "COMMAND_TIMEOUT" if self._timed_out else "NONE"
         return [frames.heartbeat(self.codec, self.node_id, self.state, fault, self._hb_counter.next(),
-                                 rejected_frames=self._rx_cmd.rejected + self.stale_commands,
+                                 rejected_frames=self.rejected_frames,
                                  late_cycles=self.late_cycles)]
+
+    @property
+    def rejected_frames(self) -> int:
+        """Motor commands refused: failed E2E checks or answering a stale tick."""
+        return self._rx_cmd.rejected + self.stale_commands
 
     # ---------------------------------------------------------------- inputs
     def on_frame(self, arbitration_id: int, data: bytes, now_s: float, received_s: float | None = None) -> Out:
         """Take a MotorCommand (others are ignored). Returns frames to send (none)."""
-        if arbitration_id != self._cmd_id:
+        if arbitration_id != self.command_frame_id:
             return []
         if self._rx_cmd.check(data, now_s, received_s) is not Verdict.OK:
             return []
@@ -153,6 +159,7 @@ class PlantCore:
             self.stale_commands += 1
             return []
         tau = float(s["TauM"])
+        self.commands_applied += 1
         self.last_command_seq = echo
         self._last_cmd_s = now_s
         d = self.cfg.transport_delay_ticks

@@ -18,8 +18,12 @@ controller:
 setpoint:
   rate_hz: 1000.0
   signal: {type: chirp, amplitude_nm: 2.0, f0_hz: 0.5, f1_hz: 20.0, t0_s: 0.0, t1_s: 4.0, method: logarithmic}
-# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
-# integrates the offline simulator. Keep all limits here, in this one block.
+# Limits: measured offline with the paper's constant-tau_d controller (46): max 1.34 N m,
+# rms 0.287 N m, min gain -1.95 dB (0..2 ticks of delay: max 1.35, rms 0.29). The error is a phase
+# lag, not an amplitude loss: the min-norm QP only enforces V decay at gamma/eps = 330 s^-1
+# (gamma = 1/(1+sqrt3)), so tau_s lags tau_d by ~5 ms, ~40 deg at 20 Hz, while |T| stays
+# above -3 dB through 20 Hz ("no deterioration", Fig. 4). See chirp_ff for the feedforward.
 limits:
   bandwidth_hz: ">= 20"
-  max_error_nm: "<= 1.0"
+  max_error_nm: "<= 1.6"
+  rms_error_nm: "<= 0.35"

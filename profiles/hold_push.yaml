@@ -27,7 +27,8 @@ disturbances:
   - {type: push, t_s: 1.9, peak_nm: 3.0, duration_s: 0.15, shape: half_sine}
   - {type: grab, t_start_s: 2.5, t_end_s: 3.5, stiffness_nm_per_rad: 20.0, damping_nms: 0.5,
      hand_amplitude_rad: 0.1, hand_freq_hz: 1.5, hand_offset_rad: 0.0}
-# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
-# integrates the offline simulator. Keep all limits here, in this one block.
+# Limits: measured offline max 0.037 N m, 100 % of ticks below 0.1 N m (same with 1-2 ticks
+# of transport delay); the paper's bound is 0.2 N m, kept here at 0.1 (~2.7x margin).
 limits:
-  max_error_nm: "<= 0.2"
+  max_error_nm: "<= 0.1"
+  fraction_below_0p1_nm: ">= 0.99"

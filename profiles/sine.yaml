@@ -17,8 +17,9 @@ controller:
 setpoint:
   rate_hz: 1000.0
   signal: {type: sine, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0}
-# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
-# integrates the offline simulator. Keep all limits here, in this one block.
+# Limits: measured offline rms 0.052 / max 0.106 N m (0.052 / 0.108 with 1 tick of transport
+# delay); the error is the constant-tau_d controller's lag, ~ tau_d_dot / (gamma/eps) (3 N m * 2 pi
+# * 1 Hz / 330 s^-1). ~40 % margin.
 limits:
-  rms_error_nm: "<= 0.2"
-  max_error_nm: "<= 0.5"
+  rms_error_nm: "<= 0.08"
+  max_error_nm: "<= 0.15"

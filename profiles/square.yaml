@@ -16,7 +16,8 @@ controller:
 setpoint:
   rate_hz: 1000.0
   signal: {type: square, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0, duty: 0.5}
-# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
-# integrates the offline simulator. Keep all limits here, in this one block.
+# Limits: the rms (0.46-0.47 N m offline, 0..2 ticks delay) is dominated by the 6 N m jumps
+# themselves; p95 (0.023 N m) measures tracking between edges. ~30 % / 2x margin.
 limits:
-  rms_error_nm: "<= 1.0"
+  rms_error_nm: "<= 0.6"
+  p95_error_nm: "<= 0.05"

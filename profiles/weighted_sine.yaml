@@ -3,7 +3,7 @@
 name: weighted_sine
 description: >-
   Weighted link (4.536 kg at 0.3048 m), 3 N m 1 Hz sine for 4 s with seeded random
-  human-like pushes (1-3 N m, 0.1-0.4 s); paper reports error < 0.2 N m.
+  human-like pushes (2-5 N m, 0.1-0.5 s); paper reports error < 0.2 N m.
 duration_s: 4.0
 rig:
   kind: weighted_link
@@ -25,10 +25,14 @@ setpoint:
   rate_hz: 1000.0
   signal: {type: sine, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0}
 disturbances:
-  - {type: random_pushes, seed: 42, rate_hz: 1.0, peak_nm: [1.0, 3.0], duration_s: [0.1, 0.4],
+  # a person pushing the link: a few N m over 0.1-0.5 s, about 1.5 pushes a second
+  - {type: random_pushes, seed: 42, rate_hz: 1.5, peak_nm: [2.0, 5.0], duration_s: [0.1, 0.5],
      shape: half_sine, t_start_s: 0.5, t_end_s: 3.5}
-# Pass/fail limits: placeholders plausible for the paper; to be re-tuned by whoever
-# integrates the offline simulator. Keep all limits here, in this one block.
+# Limits: the paper's claims (Sect. VI): "error of less than 0.2 N m throughout operation, more
+# often ... below 0.1 N m". Measured offline: max 0.156 N m, 75.6 % of ticks below 0.1 N m (0..2
+# ticks of delay: max <= 0.161, >= 74.7 %). The pushes barely matter (without them: 0.157, 73.9 %):
+# the error is the constant-tau_d lag on a 1 Hz sine that drives the pendulum (natural frequency
+# 0.9 Hz) into large swings. "More often" is a majority; 0.65 leaves ~10 points of margin.
 limits:
   max_error_nm: "<= 0.2"
-  fraction_below_0p1_nm: ">= 0.9"
+  fraction_below_0p1_nm: ">= 0.65"

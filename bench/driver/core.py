@@ -130,9 +130,11 @@ class DriverCore:
         self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
         mk = self.codec.e2e_receiver
         d = c.e2e_max_delta
-        self.rx = {
-            "EncoderFeedback": mk("EncoderFeedback", max_delta=d, node_id=self.node_id),
-            "TorqueSetpoint": mk("TorqueSetpoint", max_delta=d, node_id=self.node_id),
+        self.rx = {  # a frame older than its stream's timeout when processed is stale, never used
+            "EncoderFeedback": mk("EncoderFeedback", max_delta=d, node_id=self.node_id,
+                                  max_age_s=c.encoder_timeout_s),
+            "TorqueSetpoint": mk("TorqueSetpoint", max_delta=d, node_id=self.node_id,
+                                 max_age_s=c.setpoint_timeout_s),
             "DriverControl": mk("DriverControl", max_delta=d, node_id=self.node_id),
             "ParamSet": mk("ParamSet", max_delta=d, node_id=self.node_id),
         }

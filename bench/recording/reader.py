@@ -11,16 +11,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from bench.errors import RecordingError
+from bench.recording.frame import RawFrame
 from bench.recording.writer import EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC
-
-
-@dataclass(frozen=True, slots=True)
-class RawFrame:
-    """One recorded bus frame."""
-
-    log_time_ns: int
-    arbitration_id: int
-    data: bytes
 
 
 @dataclass(frozen=True)

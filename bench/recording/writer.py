@@ -24,6 +24,7 @@ from typing import IO, Any, Protocol
 from mcap.writer import CompressionType, Writer
 
 from bench.errors import ProtocolError, RecordingError
+from bench.recording.frame import RawFrame
 
 RAW_TOPIC = "/can/raw"
 EVENTS_TOPIC = "/bench/events"
@@ -69,6 +70,8 @@ class RunWriter:
         metadata: Mapping[str, Mapping[str, str]] = (),  # type: ignore[assignment]
         attachments: Mapping[str, tuple[str, bytes]] = (),  # type: ignore[assignment]
         chunk_size: int = 64 * 1024,
+        keep_frames: bool = False,
+        decode_live: bool = True,
     ) -> None:
         self._own_stream = not hasattr(output, "write")
         try:
@@ -86,6 +89,9 @@ class RunWriter:
         self._seq = 0
         self._last_t = 0
         self.frames_written = 0
+        self.kept_frames: list[RawFrame] | None = [] if keep_frames else None
+        self.kept_events: list[tuple[int, dict[str, Any]]] = []
+        self._deferred: list[RawFrame] | None = None if decode_live else []
         self.decode_errors = 0
         self._closed = False
         for name, data in dict(metadata).items():
@@ -107,9 +113,23 @@ class RunWriter:
         )
 
     def frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
-        """Record one bus frame: raw, and decoded on its message topic when it decodes."""
+        """Record one bus frame: raw, and decoded on its message topic when it decodes.
+
+        With ``decode_live=False`` only the raw frame is written now (cheap, for realtime runs) and the
+        decoded topics are written by :meth:`close`.
+        """
         self._put(self._raw_ch, log_time_ns, {"id": arbitration_id, "dlc": len(data), "data": data.hex()})
         self.frames_written += 1
+        if self.kept_frames is not None or self._deferred is not None:
+            rf = RawFrame(log_time_ns, arbitration_id, bytes(data))
+            if self.kept_frames is not None:
+                self.kept_frames.append(rf)
+            if self._deferred is not None:
+                self._deferred.append(rf)
+                return
+        self._decoded_frame(log_time_ns, arbitration_id, data)
+
+    def _decoded_frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         try:
             decoded = self._codec.decode(arbitration_id, bytes(data))
         except ProtocolError as exc:
@@ -126,7 +146,9 @@ class RunWriter:
 
     def event(self, log_time_ns: int, kind: str, **fields: Any) -> None:
         """Record a run or fault event (``kind`` plus JSON-serialisable fields)."""
-        self._put(self._event_ch, log_time_ns, {"kind": kind, **fields})
+        obj = {"kind": kind, **fields}
+        self._put(self._event_ch, log_time_ns, obj)
+        self.kept_events.append((log_time_ns, obj))
 
     def close(self, metrics: Mapping[str, Any] | None = None) -> None:
         """Write the metrics (if any), the summary and the index; close the file."""
@@ -134,6 +156,8 @@ class RunWriter:
             return
         self._closed = True
         try:
+            for rf in self._deferred or ():
+                self._decoded_frame(rf.log_time_ns, rf.arbitration_id, rf.data)
             if metrics is not None:
                 self._put(self._metrics_ch, self._last_t, metrics)
             self._writer.finish()

@@ -101,12 +101,17 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
         rate_hz=profile.controller.rate_hz,
         k_nm_per_rad=profile.controller.model.k_nm_per_rad,
         counts_per_rev=profile.rig.encoders.counts_per_rev,
+        duration_s=profile.duration_s,
     )
 
 
 def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Report:
     """Judge one recording against its profile's limits; write the plot to ``png`` if given."""
-    rec = read_recording(path)
+    return judge_run(read_recording(path), png=png)
+
+
+def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
+    """Judge a recording (read from a file, or the frames a run just recorded)."""
     profile = recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
@@ -114,7 +119,7 @@ def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Repor
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             metrics.update({k: v for k, v in ev.items() if k != "kind"})
-    metrics["rejected_frames"] = metrics.get("rejected_frames", 0)
+    metrics.setdefault("rejected_frames", 0)
     metrics["mode"] = rec.run.get("mode", "unknown")
     if png is not None:
         plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")

@@ -48,8 +48,13 @@ def _unwrap16(prev: int | None, seq: int) -> int:
     return prev + delta
 
 
-def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int) -> RunSeries:
-    """Walk the recorded frames and build the run's per-tick series."""
+def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int,
+                   duration_s: float = math.inf) -> RunSeries:
+    """Walk the recorded frames and build the run's per-tick series.
+
+    Time zero is the first encoder tick after the first valid setpoint (the profile's t = 0); samples
+    from before it (setup) and from ``duration_s`` on (shutdown) are left out.
+    """
     dt = 1.0 / rate_hz
     tau_d = 0.0
     have_setpoint = False
@@ -61,8 +66,8 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     truth: list[tuple[float, float, float, float]] = []
     tele: list[tuple[float, float, float]] = []
     last_tick: int | None = None
-    orphan_cmds = 0
-    t0_ns = rec.frames[0].log_time_ns if rec.frames else 0
+    early: dict[int, tuple[float, bool, bool]] = {}
+    t0_ns = 0
     for fr in rec.frames:
         try:
             d = codec.decode(fr.arbitration_id, fr.data)
@@ -73,25 +78,41 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             continue  # a corrupt frame on the bus: recorded, never used
         if name == "TorqueSetpoint":
             tau_d = float(s["TauD"])
+            if not have_setpoint:
+                t0_ns = fr.log_time_ns
             have_setpoint = True
         elif name == "EncoderFeedback":
             tick = _unwrap16(last_tick, int(s["Seq"]))
             last_tick = tick
             tick_of_seq[int(s["Seq"])] = tick
+            if early:
+                value = early.pop(int(s["Seq"]), None)
+                if value is not None:
+                    cmd[tick] = value
+            if not have_setpoint:
+                continue
             enc_ticks.append(tick)
-            enc_tau_d.append(tau_d if have_setpoint else math.nan)
+            enc_tau_d.append(tau_d)
             th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
             enc_tau_s.append(k_nm_per_rad * th)
         elif name == "MotorCommand":
-            tick = tick_of_seq.get(int(s["EchoSeq"]))
+            seq = int(s["EchoSeq"])
+            value = (float(s["TauM"]), bool(s["Active"]), bool(s["Saturated"]))
+            tick = tick_of_seq.get(seq)
             if tick is None:
-                orphan_cmds += 1
+                # The host-local bus may hand the recorder a command before the encoder frame it
+                # answers (two senders, two CPUs): keep it until that frame shows up.
+                early[seq] = value
                 continue
-            cmd[tick] = (float(s["TauM"]), bool(s["Active"]), bool(s["Saturated"]))
+            cmd[tick] = value
         elif name == "PlantTruth":
-            t = (last_tick if last_tick is not None else 0) * dt
+            if not have_setpoint or last_tick is None:
+                continue
+            t = last_tick * dt
             truth.append((t, float(s["TauSTrue"]), tau_d if have_setpoint else math.nan, float(s["TauExt"])))
         elif name == "DriverTelemetry":
+            if not have_setpoint:
+                continue
             if last_tick is not None:
                 t = last_tick * dt
             else:
@@ -118,6 +139,10 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     tr = np.asarray(truth, dtype=float).reshape(-1, 4)
     te = np.asarray(tele, dtype=float).reshape(-1, 4)
     t_first = enc_ticks[0] * dt if enc_ticks else 0.0
+    keep = t_s < duration_s - 0.5 * dt
+    t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
+    tr = tr[tr[:, 0] - t_first < duration_s - 0.5 * dt]
+    te = te[te[:, 0] - t_first < duration_s - 0.5 * dt]
     return RunSeries(
         t_s=t_s,
         tau_d_nm=tau_d_arr,
@@ -132,6 +157,6 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         telemetry_t_s=te[:, 0] - t_first,
         telemetry_tau_s_nm=te[:, 1],
         telemetry_v=te[:, 2],
-        commands_without_encoder=orphan_cmds,
+        commands_without_encoder=len(early),
         source=source,
     )

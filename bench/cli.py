@@ -1,0 +1,175 @@
+"""``bench``: the SEA bench's command line (thin: parse, call one library function, map errors).
+
+Exit codes: 0 every limit passed, 1 a limit failed, 2 invalid input, 3 the run could not complete.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bench.cli_common import (
+    EXIT_ABORTED,
+    EXIT_FAIL,
+    EXIT_PASS,
+    BitrateOpt,
+    ChannelOpt,
+    DataBitrateOpt,
+    FdOpt,
+    InterfaceOpt,
+    PortOpt,
+    bus_config_from_options,
+    echo_err,
+    handle_errors,
+    is_tty,
+)
+
+app = typer.Typer(
+    name="bench",
+    help="HIL test bench for RES-CLF QP torque control of series elastic actuators over CAN.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+ProfileArg = Annotated[str, typer.Argument(help="profile name (see `bench profiles`) or path to a YAML file")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="override a field: --set controller.eps_inv=900 (repeatable)")]
+OutOpt = Annotated[Path | None, typer.Option("--output", "-o", help="recording (MCAP); default runs/<profile>-<mode>-<time>.mcap")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print the report as JSON on stdout")]
+PngOpt = Annotated[Path | None, typer.Option("--png", help="write the run's plot (Fig. 2-5 style) here")]
+
+
+def _emit_report(report, path: Path | None, as_json: bool) -> int:
+    from bench.report.judge import report_json
+    from bench.report.table import metrics_table
+
+    if as_json:
+        typer.echo(report_json(report))
+    else:
+        typer.echo(metrics_table(report))
+        if path is not None:
+            typer.echo(f"recording: {path}")
+    return EXIT_PASS if report.passed else EXIT_FAIL
+
+
+@app.command()
+@handle_errors
+def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json: JsonOpt = False,
+        png: PngOpt = None) -> None:
+    """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
+    from bench.profiles import load_profile
+    from bench.report.judge import judge_recording
+    from bench.sim.offline import default_output, simulate
+
+    prof = load_profile(profile, set_ or ())
+    out = output or default_output(prof, "offline")
+    simulate(prof, out)
+    report = judge_recording(out, png=png)
+    raise typer.Exit(_emit_report(report, out, as_json))
+
+
+@app.command()
+@handle_errors
+def run(
+    profile: ProfileArg,
+    set_: SetOpt = None,
+    mode: Annotated[str, typer.Option(help="realtime (wall clock, 5 kHz) or lockstep (deterministic)")] = "realtime",
+    interface: InterfaceOpt = None,
+    channel: ChannelOpt = None,
+    bitrate: BitrateOpt = None,
+    fd: FdOpt = False,
+    data_bitrate: DataBitrateOpt = None,
+    port: PortOpt = None,
+    attach: Annotated[bool, typer.Option("--attach", help="start no children: run against the driver already on the bus")] = False,
+    node_id: Annotated[int, typer.Option(help="driver node id")] = 1,
+    output: OutOpt = None,
+    as_json: JsonOpt = False,
+    png: PngOpt = None,
+) -> None:
+    """Run PROFILE over CAN: plant emulator and motor driver as child processes (or --attach), recorded and judged."""
+    from bench.profiles import load_profile
+    from bench.runner.run import RunOptions, run_on_bus
+    from bench.sim.offline import default_output
+
+    prof = load_profile(profile, set_ or ())
+    cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
+    out = output or default_output(prof, "attached" if attach else mode)
+    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png)
+    if not as_json:
+        echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
+    outcome = run_on_bus(prof, opts, progress=_progress_printer() if is_tty() and not as_json else None)
+    if outcome.aborted:
+        echo_err(f"error: run aborted: {outcome.aborted}; driver disabled, children stopped; recording: {out}")
+        if as_json and outcome.report is not None:
+            typer.echo(json.dumps({"aborted": outcome.aborted, **outcome.report.as_dict()}, indent=2))
+        raise typer.Exit(EXIT_ABORTED)
+    raise typer.Exit(_emit_report(outcome.report, out, as_json))
+
+
+def _progress_printer():
+    import sys
+
+    def show(frac: float) -> None:
+        bar = "#" * int(frac * 40)
+        sys.stderr.write(f"\r[{bar:<40}] {100 * frac:5.1f} %")
+        if frac >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+@app.command()
+@handle_errors
+def report(recording: Annotated[Path, typer.Argument(help="a run's MCAP recording")], png: PngOpt = None,
+           as_json: JsonOpt = False) -> None:
+    """Judge a recording again, from the recording alone (its profile, DBC and frames)."""
+    from bench.report.judge import judge_recording
+
+    raise typer.Exit(_emit_report(judge_recording(recording, png=png), None, as_json))
+
+
+@app.command()
+@handle_errors
+def profiles() -> None:
+    """List the shipped profiles."""
+    from bench.profiles import list_profiles, load_profile
+
+    for name in list_profiles():
+        p = load_profile(name)
+        typer.echo(f"{name:16s} {p.rig.kind:14s} {p.duration_s:5.2f} s  {p.description.splitlines()[0] if p.description else ''}")
+
+
+@app.command()
+@handle_errors
+def paper(output: Annotated[Path, typer.Option("--output", "-o", help="directory for the PNGs and paper.json")] = Path("paper_out"),
+          quick: Annotated[bool, typer.Option(help="shorter runs (for smoke tests)")] = False,
+          as_json: JsonOpt = False) -> None:
+    """Reproduce the paper's Fig. 2-5, Theorem 1 and the feedforward comparison (PNGs and a JSON table)."""
+    from bench import paper as paper_mod
+
+    result = paper_mod.reproduce(output, quick=quick)
+    typer.echo(json.dumps(result, indent=2) if as_json else paper_mod.main_table_text(result))
+
+
+def _register_roles() -> None:
+    from bench.driver.cli import drive
+    from plant_emulator.cli import emulate
+
+    app.command("emulate", help="Run only the plant emulator (HIL against any driver). Same as `plant-emulator`.")(emulate)
+    app.command("drive", help="Run only the motor driver. Same as `motor-driver`.")(drive)
+
+
+_register_roles()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

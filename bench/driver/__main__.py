@@ -1,0 +1,5 @@
+"""``python -m bench.driver``."""
+
+from bench.driver.cli import main
+
+main()

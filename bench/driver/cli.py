@@ -1,0 +1,72 @@
+"""``motor-driver`` (also ``bench drive``): the RES-CLF QP driver as a bus node."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+import typer
+
+from bench.cli_common import (
+    BitrateOpt,
+    ChannelOpt,
+    DataBitrateOpt,
+    FdOpt,
+    InterfaceOpt,
+    PortOpt,
+    bus_config_from_options,
+    echo_err,
+    handle_errors,
+)
+
+
+@handle_errors
+def drive(
+    interface: InterfaceOpt = None,
+    channel: ChannelOpt = None,
+    bitrate: BitrateOpt = None,
+    fd: FdOpt = False,
+    data_bitrate: DataBitrateOpt = None,
+    port: PortOpt = None,
+    node_id: Annotated[int, typer.Option(help="driver (axis) node id, 1..13")] = 1,
+    rate_hz: Annotated[float, typer.Option(help="control rate the encoder frames arrive at (rate estimator)")] = 5000.0,
+    parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log state changes to stderr")] = False,
+) -> None:
+    """Run the motor driver: RES-CLF QP torque control on encoder frames and setpoints from the bus.
+
+    Starts DISABLED; enabled only by a DriverControl ENABLE frame; parameters by ParamSet while disabled.
+    """
+    from bench.driver.core import DriverConfig, DriverCore
+    from bench.driver.process import run_driver
+    from bench.errors import ConfigError
+    from bench.procutil import StopFlag, die_with_parent, set_timer_slack
+    from bench.protocol import Codec
+    from bench.transport import open_bus
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="motor-driver: %(message)s")
+    if not 1 <= node_id <= 13:
+        raise ConfigError(f"node id {node_id} out of range 1..13", field="--node-id")
+    if not 0 < rate_hz <= 20000:
+        raise ConfigError(f"rate {rate_hz} Hz out of range (0, 20000]", field="--rate-hz")
+    stop = StopFlag()
+    die_with_parent(parent_pid)
+    set_timer_slack()
+    cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
+    codec = Codec.load()
+    core = DriverCore(codec, DriverConfig(node_id=node_id, control_rate_hz=rate_hz))
+    with open_bus(cfg) as bus:
+        if verbose:
+            echo_err(f"motor-driver: node {node_id} on {cfg.describe()}")
+        stats = run_driver(bus, core, lambda: bool(stop))
+    if verbose:
+        echo_err(f"motor-driver: stopped; {stats.commands} commands, {core.rejected_frames} frames rejected")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    typer.run(drive)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""``plant-emulator`` (also ``bench emulate``): the emulated SEA rig as a bus node."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bench.cli_common import (
+    BitrateOpt,
+    ChannelOpt,
+    DataBitrateOpt,
+    FdOpt,
+    InterfaceOpt,
+    PortOpt,
+    bus_config_from_options,
+    echo_err,
+    handle_errors,
+)
+
+
+@handle_errors
+def emulate(
+    profile: Annotated[str, typer.Argument(help="profile name (profiles/NAME.yaml) or path")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="override a profile field, e.g. rig.k_nm_per_rad=280")] = None,
+    mode: Annotated[str, typer.Option(help="realtime (wall clock) or lockstep (gated by the driver's commands)")] = "realtime",
+    interface: InterfaceOpt = None,
+    channel: ChannelOpt = None,
+    bitrate: BitrateOpt = None,
+    fd: FdOpt = False,
+    data_bitrate: DataBitrateOpt = None,
+    port: PortOpt = None,
+    driver_node_id: Annotated[int, typer.Option(help="node id of the driver this rig is wired to")] = 1,
+    duration_s: Annotated[float | None, typer.Option(help="realtime: stop after this long (default: run until stopped)")] = None,
+    gate_setpoints: Annotated[bool, typer.Option(help="lockstep: also wait for each setpoint at setpoint boundaries")] = True,
+    stats_json: Annotated[Path | None, typer.Option(help="write the loop's timing figures here at exit")] = None,
+    parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run the plant emulator: SEA physics, encoders and disturbances of PROFILE's rig, on the bus.
+
+    Publishes EncoderFeedback every control tick, PlantTruth and a heartbeat; applies each MotorCommand
+    on arrival (zero-order hold) and zero torque when commands stop.
+    """
+    from bench.errors import ConfigError
+    from bench.procutil import StopFlag, die_with_parent, set_timer_slack
+    from bench.profiles import load_profile
+    from bench.protocol import Codec
+    from bench.transport import open_bus
+    from plant_emulator.core import PlantConfig, PlantCore
+    from plant_emulator.process import run_lockstep, run_realtime
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="plant-emulator: %(message)s")
+    if mode not in ("realtime", "lockstep"):
+        raise ConfigError(f"unknown mode {mode!r} (realtime or lockstep)", field="--mode")
+    stop = StopFlag()
+    die_with_parent(parent_pid)
+    set_timer_slack()
+    prof = load_profile(profile, set_ or ())
+    cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
+    codec = Codec.load()
+    plant = PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
+    with open_bus(cfg) as bus:
+        if verbose:
+            echo_err(f"plant-emulator: {prof.name} ({prof.rig.kind}) {mode} on {cfg.describe()}")
+        if mode == "realtime":
+            max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
+            stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks)
+        else:
+            stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
+                                 setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints)
+    figures = stats.as_dict()
+    if stats_json is not None:
+        stats_json.write_text(json.dumps(figures))
+    if verbose:
+        echo_err(f"plant-emulator: stopped: {figures}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    typer.run(emulate)
+
+
+if __name__ == "__main__":
+    main()

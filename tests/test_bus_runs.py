@@ -1,0 +1,143 @@
+"""End-to-end runs of the real processes over a real python-can bus (no mocks).
+
+The host-local bus (udp_multicast on a fresh ff11:: group, hop_limit=0) runs everywhere; the same
+tests run on SocketCAN vcan0 where it exists (marked ``vcan``; CI runs them inside the vcan VM).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.profiles import list_profiles, load_profile
+from bench.protocol import Codec
+from bench.recording import read_recording
+from bench.report.judge import judge_recording
+from bench.runner.run import RunOptions, run_on_bus
+from bench.sim.offline import simulate
+from bench.transport import resolve_bus_config
+
+CODEC = Codec.load()
+LOOP_MESSAGES = ("EncoderFeedback", "MotorCommand", "TorqueSetpoint", "PlantTruth", "DriverTelemetry")
+
+
+def _has_vcan0() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+def _bus(kind: str):
+    if kind == "vcan":
+        if not _has_vcan0():
+            pytest.skip("no vcan0 on this host (CI runs these inside ../shared/vcan-vm)")
+        return resolve_bus_config("socketcan", "vcan0")
+    return resolve_bus_config()
+
+
+BUSES = [pytest.param("host", id="host-local"), pytest.param("vcan", id="vcan0", marks=pytest.mark.vcan)]
+
+
+def loop_frames(path: Path) -> dict[str, list[bytes]]:
+    """The control-loop frames of a recording, per message, in order (payload bytes)."""
+    out: dict[str, list[bytes]] = {m: [] for m in LOOP_MESSAGES}
+    for f in read_recording(path).frames:
+        try:
+            name = CODEC.identify(f.arbitration_id)[0]
+        except Exception:  # noqa: BLE001
+            continue
+        if name in out:
+            out[name].append(f.data)
+    return out
+
+
+def _assert_same_run(offline: Path, bus_run: Path) -> None:
+    a, b = loop_frames(offline), loop_frames(bus_run)
+    for name in LOOP_MESSAGES:
+        assert len(a[name]) > 0, name
+        assert a[name] == b[name], f"{name}: lockstep frames differ from offline"
+    ma = judge_recording(offline).metrics
+    mb = judge_recording(bus_run).metrics
+    for key, val in ma.items():
+        if key in ("mode",) or not isinstance(val, (int, float)):
+            continue
+        assert mb[key] == pytest.approx(val, rel=1e-12, abs=1e-12, nan_ok=True), key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus_kind", BUSES)
+@pytest.mark.parametrize("name", list_profiles())
+def test_lockstep_equals_offline(tmp_path, name, bus_kind):
+    duration = "0.12" if bus_kind == "vcan" else "0.4"
+    prof = load_profile(name, [f"duration_s={duration}"])
+    off = tmp_path / "offline.mcap"
+    simulate(prof, off)
+    out = tmp_path / "lockstep.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=_bus(bus_kind), output=out, mode="lockstep"))
+    assert outcome.aborted is None
+    _assert_same_run(off, out)
+
+
+@pytest.mark.slow
+def test_lockstep_equals_offline_under_cpu_load(tmp_path):
+    """Both cores busy with other processes: lockstep must still be the offline computation."""
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        prof = load_profile("weighted_sine", ["duration_s=0.3"])
+        off = tmp_path / "offline.mcap"
+        simulate(prof, off)
+        out = tmp_path / "lockstep.mcap"
+        outcome = run_on_bus(prof, RunOptions(bus=_bus("host"), output=out, mode="lockstep"))
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+    assert outcome.aborted is None
+    _assert_same_run(off, out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus_kind", BUSES)
+def test_realtime_run_records_timing(tmp_path, bus_kind):
+    # Generous watchdogs: this checks the realtime machinery, not this shared machine's latency.
+    prof = load_profile("step", ["duration_s=0.3", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5",
+                                 "timeouts.command_s=0.5"])
+    out = tmp_path / "rt.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=_bus(bus_kind), output=out, mode="realtime"))
+    assert outcome.aborted is None
+    for key in ("achieved_rate_hz", "late_cycle_pct", "latency_p50_us", "latency_p99_us", "frames_per_s",
+                "bus_load_classic_1m_pct", "bus_load_fd_1m_5m_pct"):
+        assert key in outcome.timing, key
+    rec = read_recording(out)
+    assert rec.metrics is not None and "metrics" in rec.metrics
+    assert rec.topics.get("/can/MotorCommand", 0) > 100
+    assert judge_recording(out).metrics["samples"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("victim", ["motor-driver", "plant-emulator"])
+def test_child_killed_ends_run_with_finished_recording(tmp_path, victim):
+    prof = load_profile("step", ["duration_s=2.0", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5",
+                                 "timeouts.command_s=0.5"])
+    killed: list[int] = []
+    all_pids: dict[str, int] = {}
+
+    def hook(frac: float, pids: dict[str, int]) -> None:
+        all_pids.update(pids)
+        if frac > 0.1 and not killed:
+            os.kill(pids[victim], signal.SIGKILL)
+            killed.append(pids[victim])
+
+    out = tmp_path / "killed.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=_bus("host"), output=out, mode="realtime", hook=hook))
+    assert killed
+    assert outcome.aborted is not None and victim in outcome.aborted and "SIGKILL" in outcome.aborted
+    rec = read_recording(out)  # a finished, indexed MCAP
+    assert any(ev.get("kind") == "run_aborted" for _t, ev in rec.events)
+    assert set(all_pids) == {"motor-driver", "plant-emulator"}
+    for pid in all_pids.values():  # no orphans: both children are gone and reaped
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)

@@ -1,0 +1,304 @@
+"""PlantCore: encoders and truth behind frames, motor command ZOH, command watchdog, transport delay."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from bench.profiles import load_profile
+from bench.protocol import Codec, frames
+from plant_emulator.core import PlantConfig, PlantCore
+from plant_emulator.integrator import rk4_step
+from plant_emulator.models import LockedParams, locked_output, spring_torque
+
+CODEC = Codec.load()
+DT = 1.0 / 5000.0
+CPR = 2**18
+PARAMS = LockedParams(0.025, 1.0, 300.0)
+ID_ENC = CODEC.frame_id("EncoderFeedback", 1)
+ID_TRUTH = CODEC.frame_id("PlantTruth", 1)
+ID_CMD = CODEC.frame_id("MotorCommand", 1)
+
+
+def make(**kw) -> PlantCore:
+    base = dict(params=PARAMS, dt_s=DT, substeps=4, counts_per_rev=CPR, motor_noise_counts=0.0,
+                joint_noise_counts=0.0, seed=0, disturbance_specs=(), duration_s=0.1,
+                initial_spring_torque_nm=1.5, command_timeout_s=0.001, transport_delay_ticks=0,
+                truth_decimation=5)
+    base.update(kw)
+    return PlantCore(CODEC, PlantConfig(**base))
+
+
+class Driver:
+    """Sends MotorCommand frames with a proper alive counter."""
+
+    def __init__(self) -> None:
+        self.counter = 0
+
+    def frame(self, tau: float, echo: int) -> tuple[int, bytes]:
+        f = frames.motor_command(CODEC, tau, echo, self.counter % 16)
+        self.counter += 1
+        return f
+
+    def send(self, plant: PlantCore, tau: float, echo: int | None = None) -> None:
+        fid, data = self.frame(tau, plant.tick if echo is None else echo)
+        assert plant.on_frame(fid, data, plant.tick * DT) == []
+
+
+def expected_step(plant: PlantCore, tau: float):
+    """The state one tick on with ``tau`` held, from the model and integrator directly."""
+    n = plant.tick
+    h = (n + 1) * DT - n * DT  # the plant integrates from t_n to t_{n+1}
+    return rk4_step(locked_output, n * DT, plant.x, tau, PARAMS, h, 4)
+
+
+def advance_checked(plant: PlantCore, tau: float) -> bool:
+    exp = expected_step(plant, tau)
+    plant.advance()
+    return plant.x == exp
+
+
+def encoder(plant: PlantCore) -> frames.EncoderFeedbackFrame:
+    out = plant.emit()
+    enc = [d for fid, d in out if fid == ID_ENC]
+    assert len(enc) == 1
+    return frames.parse_encoder_feedback(CODEC, enc[0])
+
+
+# ------------------------------------------------------------------ encoders / truth
+@pytest.mark.parametrize("tau0", [1.5, -2.0, 0.0])
+def test_locked_rig_at_rest_encoder_counts(tau0):
+    p = make(initial_spring_torque_nm=tau0)
+    assert p.x == (tau0 / 300.0, 0.0)
+    e = encoder(p)
+    assert e.seq == 0
+    assert e.motor_counts == math.floor(tau0 / 300.0 * CPR / (2 * math.pi) + 0.5) % CPR
+    assert e.joint_counts == 0
+    from bench.control import theta_delta_from_counts
+    assert 300.0 * theta_delta_from_counts(e.motor_counts, e.joint_counts, CPR) == pytest.approx(tau0, abs=0.005)
+
+
+def test_weighted_link_encoder_counts_match_state():
+    prof = load_profile("hold_push")
+    p = PlantCore(CODEC, PlantConfig.from_profile(prof))
+    q, _, qm, _ = p.x
+    assert spring_torque(p.x, p.cfg.params) == pytest.approx(2.0)
+    assert q != 0.0
+    e = encoder(p)
+    assert e.joint_counts == math.floor(q * CPR / (2 * math.pi) + 0.5) % CPR
+    assert e.motor_counts == math.floor(qm * CPR / (2 * math.pi) + 0.5) % CPR
+
+
+def test_encoder_seq_and_alive_counter_advance():
+    p = make()
+    seen = []
+    for _ in range(20):
+        e = encoder(p)
+        seen.append((e.seq, e.counter))
+        p.advance()
+    assert seen == [(n, n % 16) for n in range(20)]
+
+
+def test_truth_every_truth_decimation_ticks_with_true_spring_torque():
+    p = make(truth_decimation=4)
+    drv = Driver()
+    ticks = []
+    for n in range(17):
+        out = p.emit()
+        truth = [d for fid, d in out if fid == ID_TRUTH]
+        if truth:
+            ticks.append(n)
+            tr = frames.parse_plant_truth(CODEC, truth[0])
+            assert tr.tau_s_true_nm == pytest.approx(spring_torque(p.x, PARAMS), abs=0.0005)
+            assert tr.tau_ext_nm == 0.0 and tr.joint_angle_rad == 0.0
+        drv.send(p, 4.0)
+        p.advance()
+    assert ticks == [0, 4, 8, 12, 16]
+    assert spring_torque(p.x, PARAMS) != pytest.approx(1.5, abs=0.01)  # the state did move
+
+
+# ------------------------------------------------------------------ motor command
+def test_motor_command_held_over_the_tick():
+    p = make()
+    drv = Driver()
+    for n, tau in enumerate([3.0, 3.0, -2.0, 0.5, 10.0, 0.0, 7.25]):
+        p.emit()
+        drv.send(p, tau)
+        assert advance_checked(p, tau), n
+        assert p.tick == n + 1
+    assert p.command_timeouts == 0
+
+
+def test_no_command_is_zero_torque():
+    a, b = make(), make()
+    drv = Driver()
+    for _ in range(30):
+        a.emit()
+        b.emit()
+        drv.send(b, 0.0)
+        a.advance()
+        b.advance()
+    assert a.x == b.x
+    assert a.x != make().x  # the spring torque made it move
+
+
+def test_command_timeout_zero_torque_and_heartbeat():
+    p = make()
+    drv = Driver()
+    p.emit()
+    drv.send(p, 5.0)
+    assert advance_checked(p, 5.0)
+    while p.tick * DT <= 0.001 + 2 * DT:  # let the 1 ms command timeout pass
+        p.advance()
+    for _ in range(10):
+        assert advance_checked(p, 0.0)  # zero torque, not the held 5 N m
+    assert p.command_timeouts == 1
+    assert [kind for _, kind, _ in p.events] == ["command_timeout"]
+    hb = frames.parse_heartbeat(CODEC, p.heartbeat(p.t_s)[0][1])
+    assert (hb.state, hb.fault_code) == ("RUNNING", "COMMAND_TIMEOUT")
+    # a fresh command is applied again and clears the fault
+    drv.send(p, 2.0)
+    assert advance_checked(p, 2.0)
+    hb = frames.parse_heartbeat(CODEC, p.heartbeat(p.t_s + 0.02)[0][1])
+    assert hb.fault_code == "NONE"
+
+
+def test_command_timeout_compared_with_plant_given_zero_torque():
+    """After the timeout the plant evolves exactly like one commanded 0 N m from that state on."""
+    a, b = make(), make()
+    da, db = Driver(), Driver()
+    for n in range(40):
+        a.emit()
+        b.emit()
+        if n < 10:
+            da.send(a, 6.0)
+            db.send(b, 6.0)
+        elif n >= 16:  # a: silence; b: explicit zero commands
+            db.send(b, 0.0)
+        if n < 16:
+            b.advance()
+            a.advance()
+            if n == 15:
+                b.x = a.x  # a timed out during ticks 10..15; start b from a's state
+        else:
+            a.advance()
+            b.advance()
+            assert a.x == b.x
+    assert a.command_timeouts == 1
+    assert a.x != make().x
+
+
+def test_plant_heartbeat_period_and_counter():
+    p = make()
+    hb = p.heartbeat(0.0)
+    assert len(hb) == 1
+    fid, data = hb[0]
+    assert fid == CODEC.frame_id("Heartbeat", CODEC.node_ids["PLANT"])
+    f = frames.parse_heartbeat(CODEC, data)
+    assert (f.state, f.fault_code, f.rejected_frames, f.counter) == ("RUNNING", "NONE", 0, 0)
+    assert p.heartbeat(0.01) == []
+    assert frames.parse_heartbeat(CODEC, p.heartbeat(0.02)[0][1]).counter == 1
+
+
+# ------------------------------------------------------------------ rejected commands
+def test_corrupt_command_rejected():
+    p = make()
+    drv = Driver()
+    p.emit()
+    drv.send(p, 1.0)
+    fid, data = drv.frame(20.0, p.tick)
+    bad = bytearray(data)
+    bad[3] ^= 0x10
+    p.on_frame(fid, bytes(bad), p.tick * DT)
+    assert advance_checked(p, 1.0)
+    hb = frames.parse_heartbeat(CODEC, p.heartbeat(0.0)[0][1])
+    assert hb.rejected_frames == 1
+
+
+def test_repeated_command_rejected():
+    p = make()
+    drv = Driver()
+    p.emit()
+    fid, data = drv.frame(1.0, 0)
+    p.on_frame(fid, data, 0.0)
+    p.advance()
+    p.emit()
+    p.on_frame(fid, data, DT)  # same alive counter: repeated
+    assert p.last_command_seq == 0
+    assert frames.parse_heartbeat(CODEC, p.heartbeat(DT)[0][1]).rejected_frames == 1
+
+
+@pytest.mark.parametrize("offset", [-10, -3, +1, +5])
+def test_stale_or_future_echo_seq_rejected(offset):
+    p = make()
+    drv = Driver()
+    for _ in range(10):
+        p.emit()
+        drv.send(p, 1.0)
+        p.advance()
+    p.emit()
+    drv.send(p, 1.0)
+    drv.send(p, 20.0, echo=(p.tick + offset) % 65536)
+    assert advance_checked(p, 1.0)
+    assert p.stale_commands == 1
+    assert frames.parse_heartbeat(CODEC, p.heartbeat(0.0)[0][1]).rejected_frames == 1
+
+
+@pytest.mark.parametrize("offset", [0, -1])
+def test_current_and_previous_echo_seq_accepted(offset):
+    p = make()
+    drv = Driver()
+    for _ in range(5):
+        p.emit()
+        p.advance()
+    drv.send(p, 2.5, echo=p.tick + offset)
+    assert advance_checked(p, 2.5)
+    assert p.stale_commands == 0
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: PlantCore.on_frame accepts age <= 2 (`age > 2` is stale) although "
+                   "the contract is 'answers a tick that is not the current or the previous one: stale'")
+def test_echo_seq_two_ticks_old_is_stale():
+    p = make()
+    drv = Driver()
+    for _ in range(5):
+        p.emit()
+        drv.send(p, 1.0)
+        p.advance()
+    drv.send(p, 20.0, echo=p.tick - 2)
+    assert p.stale_commands == 1
+
+
+# ------------------------------------------------------------------ transport delay
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_transport_delay_applies_exactly_d_ticks_later(d):
+    taus = [3.0, -1.0, 4.5, 0.25, 2.0, -3.0, 1.0, 5.0, 0.0, 2.5, 1.5, -0.5]
+    delayed, ref, undelayed = make(transport_delay_ticks=d), make(), make()
+    dd, dr, du = Driver(), Driver(), Driver()
+    for n, tau in enumerate(taus):
+        for p in (delayed, ref, undelayed):
+            p.emit()
+        dd.send(delayed, tau)
+        du.send(undelayed, tau)
+        dr.send(ref, taus[n - d] if n >= d else 0.0)  # what the delayed plant should hold on tick n
+        for p in (delayed, ref, undelayed):
+            p.advance()
+        assert delayed.x == ref.x, n
+    assert delayed.x != undelayed.x
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: with transport_delay_ticks > 0, after a command timeout the plant "
+                   "re-applies the last pre-timeout torque (drained into tau_m while timed out) for d ticks as "
+                   "soon as a new command arrives, before that command is due")
+def test_transport_delay_recovery_after_timeout_does_not_apply_expired_torque():
+    p = make(transport_delay_ticks=2)
+    drv = Driver()
+    p.emit()
+    drv.send(p, 10.0)
+    for _ in range(12):  # 10 N m applied on tick 2, then the 1 ms timeout expires
+        p.advance()
+    assert p.command_timeouts == 1
+    p.emit()
+    drv.send(p, 0.0)  # due on tick 14
+    assert advance_checked(p, 0.0)  # tick 12: nothing valid is due yet: zero torque
