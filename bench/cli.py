@@ -61,14 +61,11 @@ def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json
         png: PngOpt = None) -> None:
     """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
     from bench.profiles import load_profile
-    from bench.report.judge import judge_recording
     from bench.sim.offline import default_output, simulate
 
     prof = load_profile(profile, set_ or ())
     out = output or default_output(prof, "offline")
-    simulate(prof, out)
-    report = judge_recording(out, png=png)
-    raise typer.Exit(_emit_report(report, out, as_json))
+    raise typer.Exit(_emit_report(simulate(prof, out, png=png).report, out, as_json))
 
 
 @app.command()
@@ -153,6 +150,18 @@ def paper(output: Annotated[Path, typer.Option("--output", "-o", help="directory
 
     result = paper_mod.reproduce(output, quick=quick)
     typer.echo(json.dumps(result, indent=2) if as_json else paper_mod.main_table_text(result))
+
+
+@app.command()
+@handle_errors
+def recover(recording: Annotated[Path, typer.Argument(help="a cut-off MCAP recording")],
+            output: Annotated[Path | None, typer.Option("--output", "-o", help="default: RUN.recovered.mcap")] = None) -> None:
+    """Turn a cut-off recording (the bench was killed) into a valid, indexed one."""
+    from bench.recording.recover import recover as do_recover
+
+    res = do_recover(recording, output)
+    state = "was cut off" if res.truncated else "was complete"
+    typer.echo(f"{recording} {state}; kept {res.messages} messages on {res.channels} channels -> {res.output}")
 
 
 def _register_roles() -> None:

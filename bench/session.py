@@ -14,7 +14,8 @@ from bench.protocol import AliveCounter, Codec, frames
 
 #: ParamSet order used to configure a driver from a profile (each answered by a ParamAck).
 PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWARD", "RATE_CUTOFF",
-               "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION")
+               "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION",
+               "Q11", "Q22", "Q12")  # Q12 last: every intermediate Q stays positive definite
 
 
 def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
@@ -22,6 +23,7 @@ def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
     """The driver parameters a profile asks for, by ParamSet name (SI values)."""
     c = profile.controller
     cutoff = c.rate_cutoff_hz if math.isfinite(c.rate_cutoff_hz) else 3.0e38
+    q = c.Q if c.Q is not None else ((1.0, 0.0), (0.0, 1.0))
     return {
         "EPS_INV": c.eps_inv,
         "TAU_MAX": c.tau_max if math.isfinite(c.tau_max) else PARAMS["TAU_MAX"][2],
@@ -34,6 +36,9 @@ def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
         "SETPOINT_TIMEOUT": profile.timeouts.setpoint_s if setpoint_timeout_s is None else setpoint_timeout_s,
         "ENCODER_TIMEOUT": profile.timeouts.encoder_s if encoder_timeout_s is None else encoder_timeout_s,
         "TELEMETRY_DECIMATION": float(profile.telemetry_decimation),
+        "Q11": float(q[0][0]),
+        "Q12": float(q[0][1]),
+        "Q22": float(q[1][1]),
     }
 
 

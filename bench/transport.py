@@ -18,6 +18,7 @@ import os
 import socket
 import secrets
 from dataclasses import dataclass, field
+from collections import deque
 from typing import Any, NamedTuple
 
 import can
@@ -30,6 +31,7 @@ _GROUP_PREFIX = "ff11::5ea"  # 'SEA'; the run token fills the low 32 bits
 _PORT_BASE = 43200
 _PORT_SPAN = 2000
 RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
+_IPV6_MULTICAST_ALL = 29  # linux/in6.h; not exported by the socket module
 
 
 class Frame(NamedTuple):
@@ -150,7 +152,8 @@ def resolve_bus_config(
             chan, auto_port = host_local_channel()
             port = port if port is not None else auto_port
         _check_host_local(str(chan))
-        port = port if port is not None else _PORT_BASE
+        if port is None:  # a given group without a port: derive the port from the group, as fresh runs do
+            port = _PORT_BASE + int(ipaddress.ip_address(str(chan))) % _PORT_SPAN
         if not 1024 <= port <= 65535:
             raise ConfigError(f"port {port} out of range 1024..65535", field="--port")
     elif chan is None:
@@ -170,9 +173,14 @@ def resolve_bus_config(
 class Bus:
     """A python-can bus behind the bench's two-call seam."""
 
-    def __init__(self, bus: can.BusABC, config: BusConfig) -> None:
+    def __init__(self, bus: can.BusABC, config: BusConfig, *, receive_own: bool = False) -> None:
         self._bus = bus
         self.config = config
+        # The host-local bus loops every sent frame back to its sender. The contract of this seam is
+        # the SocketCAN one: a bus does not hear its own frames unless asked to, so drop the echoes
+        # (they come back in send order).
+        self._echoes: deque[tuple[int, bytes]] | None = (
+            deque(maxlen=4096) if config.host_local and not receive_own else None)
 
     def send(self, arbitration_id: int, data: bytes) -> None:
         """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it)."""
@@ -182,16 +190,25 @@ class Bus:
             self._bus.send(msg)
         except can.CanError as exc:
             raise TransportError(f"send 0x{arbitration_id:03X} on {self.config.describe()}: {exc}") from exc
+        if self._echoes is not None:
+            self._echoes.append((arbitration_id, bytes(data)))
 
     def recv(self, timeout_s: float | None) -> Frame | None:
-        """The next frame, or None after ``timeout_s`` (None: block)."""
-        try:
-            msg = self._bus.recv(timeout_s)
-        except can.CanError as exc:
-            raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
-        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            return None
-        return Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+        """The next frame from another node, or None after ``timeout_s`` (None: block)."""
+        while True:
+            try:
+                msg = self._bus.recv(timeout_s)
+            except can.CanError as exc:
+                raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+            if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                return None
+            frame = Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+            echoes = self._echoes
+            if echoes and echoes[0] == (frame.arbitration_id, frame.data):
+                echoes.popleft()
+                timeout_s = 0.0 if timeout_s is not None else None  # own echo: look for the next frame
+                continue
+            return frame
 
     def close(self) -> None:
         """Shut the bus down (idempotent)."""
@@ -230,15 +247,18 @@ def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
         bus = can.Bus(interface=config.interface, channel=config.channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise TransportError(f"cannot open {config.describe()}: {exc}") from exc
-    _grow_receive_buffer(bus)
-    return Bus(bus, config)
+    _tune_socket(bus, config)
+    return Bus(bus, config, receive_own=receive_own)
 
 
-def _grow_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER_BYTES) -> int | None:
-    """Enlarge the kernel receive buffer of a socket-based bus so bursts are not dropped.
+def _tune_socket(bus: can.BusABC, config: BusConfig, size: int = RECEIVE_BUFFER_BYTES) -> int | None:
+    """Enlarge the kernel receive buffer of a socket-based bus so bursts are not dropped, and keep a
+    host-local bus to its own group.
 
-    The default (about 200 kB, a few hundred frames) overflows when a 5 kHz loop's receiver is
-    descheduled for a few milliseconds. Returns the buffer size obtained, or None (not a socket bus).
+    The default buffer (about 200 kB, a few hundred frames) overflows when a 5 kHz loop's receiver is
+    descheduled for a few milliseconds. Linux delivers every joined group on a port to every socket
+    bound to that port (``IPV6_MULTICAST_ALL``); turning that off keeps two runs on one port apart.
+    Returns the buffer size obtained, or None (not a socket bus).
     """
     try:
         fd = bus.fileno()
@@ -259,6 +279,11 @@ def _grow_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER_BYTES) -> i
                 break
             except OSError:
                 continue
+        if config.host_local:
+            try:
+                sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
+            except OSError:
+                pass
         return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     finally:
         sock.close()

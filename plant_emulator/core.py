@@ -155,7 +155,7 @@ class PlantCore:
         s = self.codec.decode(arbitration_id, data).signals
         echo = s["EchoSeq"]
         age = (self.tick - echo) & 0xFFFF
-        if age > 2:  # answers a tick that is not the current or the previous one: stale
+        if age > 1:  # answers a tick that is not the current or the previous one: stale
             self.stale_commands += 1
             return []
         tau = float(s["TauM"])
@@ -180,6 +180,8 @@ class PlantCore:
                 self.command_timeouts += 1
                 self.events.append((now_s, "command_timeout", {"last_command_s": last}))
             self._timed_out = last is not None
+            self._pending.clear()  # commands from before the timeout are never applied later
+            self.tau_m = 0.0
             return 0.0
         return self.tau_m
 

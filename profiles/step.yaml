@@ -3,7 +3,7 @@
 name: step
 description: >-
   Locked output, 0 -> 5 N m step at t = 0.05 s, RES-CLF QP with 1/eps = 900 and a
-  20 N m motor torque saturation (paper Fig. 3).
+  30 N m motor torque saturation (paper Fig. 3).
 duration_s: 0.3
 rig:
   kind: locked
@@ -14,18 +14,19 @@ rig:
   encoders: {counts_per_rev: 262144, motor_noise_counts: 0.0, joint_noise_counts: 0.0, seed: 0}
 controller:
   eps_inv: 900.0
-  # 20 N m: the step saturates briefly (about 3 ms, ~1 % of the run) as on the paper's hardware.
-  # At 30 N m the rise is saturation-limited for both 1/eps = 1100 and 900 and their 2 % settling
-  # times tie (11.6 ms); at 12-20 N m they are strictly ordered 1100 < 900 < 700 (Fig. 3).
-  tau_max: 20.0
+  # 30 N m: the 5 N m step saturates briefly (~2 ms). For the Fig. 3 sweep bench.paper uses
+  # --set controller.tau_max=20: at 30 N m the rise is saturation-limited for 1/eps = 1100 and 900
+  # alike and their 2 % settling times tie (11.8 / 11.6 ms); at 12-20 N m they are strictly
+  # ordered 1100 < 900 < 700 (12.8 / 16.6 / 32.6 ms at 20 N m).
+  tau_max: 30.0
   feedforward: false
   rate_hz: 5000.0
 setpoint:
   rate_hz: 1000.0
   signal: {type: step, amplitude_nm: 5.0, t0_s: 0.05, offset_nm: 0.0}
 # Limits: measured offline (bench sim) at 1/eps = 900, and with controller.transport_delay_ticks=1
-# and 2 (realtime latency): settling 16.6 / 14.2 / 15.6 ms, overshoot 0 / 2.2 / ~6 %, rms 0.58-0.60 N m
-# (rms includes the 5 N m jump itself), zero-effort 11-18 % of the ticks after the step (Fig. 2/3:
+# and 2 (realtime latency): settling 11.6 / 13.2 / 15.6 ms, overshoot 1.4 / 3.8 / 6.3 %, rms
+# 0.56 N m (it includes the 5 N m jump itself), zero-effort 11-18 % of the ticks after the step (Fig. 2/3:
 # the QP exerts no effort while the natural dynamics meet the CLF condition).
 limits:
   settling_time_s: "<= 0.025"

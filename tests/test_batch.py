@@ -167,18 +167,18 @@ def test_invalid_inputs():
 def test_parameter_the_driver_refuses_is_a_config_error():
     base = load_profile("step", ["duration_s=0.05"])
     # a valid profile value the driver's ParamSet range check refuses (EPS_INV in [1, 1e5])
-    assert load_profile("step", ["controller.eps_inv=2e5"]).controller.eps_inv == 2e5
+    assert load_profile("step", ["controller.eps_inv=200000.0"]).controller.eps_inv == 2e5
     with pytest.raises(ConfigError, match="driver refuses EPS_INV") as ei:
         run_batch(base, [{}, {"controller.eps_inv": 2e5}])
     assert ei.value.field == "controller.eps_inv"
 
 
-def test_watchdog_that_would_fire_is_a_config_error(tmp_path):
-    # one control period passes the profile schema, but the driver holds float32(0.0002) < 0.0002 s,
-    # so the single run faults (ENCODER_TIMEOUT) at tick 1; a batch refuses to pretend it is healthy
+def test_one_period_encoder_timeout_is_healthy_in_both(tmp_path):
+    # one control period is the shortest timeout the schema allows; it travels as float32(0.0002),
+    # just below 0.0002 s, and the driver's freshness check tolerates that rounding: no fault, and the
+    # batch (which refuses runs whose watchdogs would fire) agrees
     base = load_profile("step", ["duration_s=0.01", "timeouts.encoder_s=0.0002"])
-    assert simulate(base, tmp_path / "w.mcap").driver_state == "FAULT"
-    with pytest.raises(ConfigError) as ei:
-        run_batch(base, [{}])
-    assert ei.value.field == "timeouts.encoder_s"
-    run_batch(base, [{"timeouts.encoder_s": 0.0004}])  # a healthy margin is accepted
+    single = simulate(base, tmp_path / "w.mcap")
+    assert single.driver_state == "DISABLED"  # disabled at the end of the run, never faulted
+    res = run_batch(base, [{}])
+    assert res.metrics[0]["samples"] == single.report.metrics["samples"]

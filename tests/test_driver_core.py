@@ -276,8 +276,6 @@ def test_param_nan_out_of_range():
     assert b.d.cfg.eps_inv == 900.0
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: RATE_CUTOFF range is [1, inf] so a float32 +inf is accepted, "
-                   "then the ParamAck echo (inf) cannot be encoded and on_frame raises ProtocolError")
 def test_param_rate_cutoff_infinity_is_answered():
     b = Bench()
     out = b.d.on_frame(*forged_param("RATE_CUTOFF", math.inf, 0), 0.0)
@@ -286,7 +284,7 @@ def test_param_rate_cutoff_infinity_is_answered():
     assert b.d.cfg.rate_cutoff_hz == 1000.0
 
 
-@pytest.mark.parametrize("pid", [0, 13, 200, 255])
+@pytest.mark.parametrize("pid", [0, 16, 200, 255])
 def test_param_unknown_id(pid):
     b = Bench()
     before = b.d.cfg
@@ -307,8 +305,6 @@ def test_param_bad_crc_is_bad_frame_and_not_applied():
     assert b.param(0.0, "EPS_INV", 500.0).result == "OK"
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: ParamAck of a BAD_FRAME echoes the value in effect; the DBC says "
-                   "it echoes the request's value for UNKNOWN_PARAM and BAD_FRAME")
 def test_param_bad_frame_echoes_request_value():
     b = Bench()
     fid, data = b.par_frame("EPS_INV", 500.0)
@@ -556,8 +552,6 @@ def test_frames_of_another_node_ignored():
     assert b.d.state == DISABLED and b.d.foreign_frames == 2
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a DriverControl with a valid CRC but a Command outside the value "
-                   "table makes parse_driver_control raise ProtocolError out of on_frame (driver crash)")
 def test_valid_crc_driver_control_with_unknown_command_is_rejected():
     b = Bench()
     fid, data = b.ctl_frame("NOP")
@@ -588,8 +582,6 @@ def test_heartbeat_state_fault_and_counters():
     assert hb1.counter > hb0.counter
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: an accepted ParamSet calls _build(), which recreates the E2E "
-                   "receivers: rejected_frames (heartbeat 'since start') drops back to 0")
 def test_param_change_keeps_rejected_frames_count():
     b = Bench()
     fid, data = b.enc_frame()
@@ -599,8 +591,6 @@ def test_param_change_keeps_rejected_frames_count():
     assert b.d.rejected_frames == 1
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: _build() after an accepted ParamSet resets the ParamSet E2E "
-                   "receiver, so a replay of the same frame (same alive counter) is accepted again")
 def test_replayed_param_set_is_refused():
     b = Bench()
     frame = b.par_frame("EPS_INV", 800.0)

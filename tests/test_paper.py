@@ -54,7 +54,9 @@ def test_zero_effort_intervals_helper():
 
     t = np.arange(10) * 0.1
     tau = np.array([0, 0, 1, 0, 0, 0, 2, 0, 3, 0.0])
-    assert zero_effort_intervals(t, tau, 0.15, 0.1) == pytest.approx([(0.3, 0.3), (0.7, 0.1), (0.9, 0.1)])
+    got = zero_effort_intervals(t, tau, 0.15, 0.1)
+    flat = [x for iv in got for x in iv]
+    assert flat == pytest.approx([0.3, 0.3, 0.7, 0.1, 0.9, 0.1])
 
 
 def test_fig3_larger_inverse_eps_converges_faster(result):

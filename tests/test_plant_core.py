@@ -257,8 +257,6 @@ def test_current_and_previous_echo_seq_accepted(offset):
     assert p.stale_commands == 0
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: PlantCore.on_frame accepts age <= 2 (`age > 2` is stale) although "
-                   "the contract is 'answers a tick that is not the current or the previous one: stale'")
 def test_echo_seq_two_ticks_old_is_stale():
     p = make()
     drv = Driver()
@@ -288,9 +286,6 @@ def test_transport_delay_applies_exactly_d_ticks_later(d):
     assert delayed.x != undelayed.x
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: with transport_delay_ticks > 0, after a command timeout the plant "
-                   "re-applies the last pre-timeout torque (drained into tau_m while timed out) for d ticks as "
-                   "soon as a new command arrives, before that command is due")
 def test_transport_delay_recovery_after_timeout_does_not_apply_expired_torque():
     p = make(transport_delay_ticks=2)
     drv = Driver()

@@ -13,6 +13,7 @@ from bench import __version__
 from bench.driver.core import DriverConfig, DriverCore
 from bench.profiles import load_profile, load_profile_text
 from bench.protocol import Codec, frames
+from bench.session import PARAM_ORDER
 from bench.recording.reader import read_recording
 from bench.recording.writer import RAW_TOPIC
 from bench.report.judge import (
@@ -47,7 +48,7 @@ def test_outcome_and_tick_structure(step_runs):
     prof, (out, _) = step_runs
     assert out.ticks == prof.n_ticks == 500
     assert out.driver_state == "DISABLED"  # disabled at the end of the sequence
-    assert set(out.param_results.values()) == {"OK"} and len(out.param_results) == 11
+    assert set(out.param_results.values()) == {"OK"} and len(out.param_results) == len(PARAM_ORDER)
     rec = read_recording(out.path)
     assert len(rec.frames) == out.frames
     by_id: dict[int, list] = {}
@@ -108,8 +109,6 @@ def test_recording_metadata_and_attachments(step_runs):
     assert recording_profile(rec) == prof
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: simulate() closes the RunWriter without metrics, so the recording has "
-                   "no /metrics although the architecture says every recording carries the run's metrics")
 def test_recording_carries_metrics(step_runs):
     _, (out, _) = step_runs
     assert read_recording(out.path).metrics is not None
@@ -127,7 +126,7 @@ def test_two_runs_give_identical_frames_and_metrics(step_runs):
     m = ja.metrics
     assert m["samples"] == 500 and m["ticks_without_command"] == 0 and m["mode"] == "offline"
     assert 0.0 < m["settling_time_s"] < 0.05  # the step at 50 ms settles within the 100 ms run
-    assert {r.limit.metric for r in ja.results} == {lim.metric for lim in recording_profile(ra).limits}
+    assert {r.limit.metric for r in ja.results} >= {lim.metric for lim in recording_profile(ra).limits}
 
 
 def test_rejudge_from_the_recording_alone(step_runs, tmp_path, monkeypatch):
@@ -192,8 +191,6 @@ def test_transport_delay_changes_the_run(tmp_path):
     assert f0 != f1
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: controller.Q of a profile is never sent to the driver (no ParamSet, "
-                   "DriverConfig has no Q), so the offline run silently uses the default Q")
 def test_profile_q_changes_the_run(tmp_path):
     p0 = load_profile("step", overrides=SHORT)
     p1 = load_profile("step", overrides=SHORT + ["controller.Q=[[4.0, 0.0], [0.0, 1.0]]"])

@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
-from bench.errors import ProtocolError
+from bench.errors import ConfigError, ProtocolError
 from bench.protocol import AliveCounter, Codec, Verdict, frames
 
 Out = list[tuple[int, bytes]]
@@ -52,6 +52,14 @@ class DriverConfig:
     telemetry_decimation: int = 5
     control_rate_hz: float = 5000.0
     heartbeat_period_s: float = 0.02
+    Q: tuple[float, float, float] = (1.0, 0.0, 1.0)  # CLF weight (Q11, Q12, Q22); identity: eq. (45)
+
+
+IDENTITY_Q = (1.0, 0.0, 1.0)
+
+
+def _q_matrix(q: tuple[float, float, float]) -> list[list[float]]:
+    return [[q[0], q[1]], [q[1], q[2]]]
 
 
 #: ParamSet id name -> (config field, min, max, kind). Ranges are inclusive.
@@ -64,22 +72,38 @@ PARAMS: dict[str, tuple[str, float, float, type]] = {
     "SETPOINT_TIMEOUT": ("setpoint_timeout_s", 1e-4, 10.0, float),
     "ENCODER_TIMEOUT": ("encoder_timeout_s", 1e-4, 10.0, float),
     "FEEDFORWARD": ("feedforward", 0, 1, bool),
-    "RATE_CUTOFF": ("rate_cutoff_hz", 1.0, math.inf, float),
+    "RATE_CUTOFF": ("rate_cutoff_hz", 1.0, 3.4e38, float),  # about 3e38: no low-pass (plain difference)
     "COUNTS_PER_REV": ("counts_per_rev", 256, 2**18, int),
     "E2E_MAX_DELTA": ("e2e_max_delta", 1, 15, int),
     "TELEMETRY_DECIMATION": ("telemetry_decimation", 1, 100000, int),
+    "Q11": ("Q", 1e-6, 1e6, float),
+    "Q12": ("Q", -1e6, 1e6, float),
+    "Q22": ("Q", 1e-6, 1e6, float),
 }
+_Q_INDEX = {"Q11": 0, "Q12": 1, "Q22": 2}
+FRESH_SLACK_S = 1e-7  # timeouts travel as float32: 0.0002 s arrives as 1.99999995e-4 s
 
 
 def param_value(cfg: DriverConfig, name: str) -> float:
     """The current value of a bus parameter, as sent in ParamSet/ParamAck."""
+    if name in _Q_INDEX:
+        return float(cfg.Q[_Q_INDEX[name]])
     return float(getattr(cfg, PARAMS[name][0]))
+
+
+def with_param(cfg: DriverConfig, name: str, typed: Any) -> DriverConfig:
+    """``cfg`` with parameter ``name`` set to ``typed``."""
+    if name in _Q_INDEX:
+        q = list(cfg.Q)
+        q[_Q_INDEX[name]] = typed
+        return replace(cfg, Q=tuple(q))
+    return replace(cfg, **{PARAMS[name][0]: typed})
 
 
 def check_param(name: str, value: float) -> Any | None:
     """The typed value if ``value`` is in range for parameter ``name``, else None."""
     _field, lo, hi, kind = PARAMS[name]
-    if math.isnan(value) or not lo <= value <= hi:
+    if not math.isfinite(value) or not lo <= value <= hi:
         return None
     if kind is bool:
         return None if value not in (0.0, 1.0) else bool(value)
@@ -125,20 +149,25 @@ class DriverCore:
 
     # ---------------------------------------------------------------- configuration
     def _build(self) -> None:
+        """(Re)build the controller and the rate estimator from the configuration."""
         c = self.cfg
-        self.qp = ResClfQp(J=c.J_kgm2, b=c.b_nms, k=c.k_nm_per_rad, eps=1.0 / c.eps_inv, tau_max=c.tau_max)
+        self.qp = ResClfQp(J=c.J_kgm2, b=c.b_nms, k=c.k_nm_per_rad, eps=1.0 / c.eps_inv, tau_max=c.tau_max,
+                           Q=None if c.Q == IDENTITY_Q else _q_matrix(c.Q))
         self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
-        mk = self.codec.e2e_receiver
-        d = c.e2e_max_delta
-        self.rx = {  # a frame older than its stream's timeout when processed is stale, never used
-            "EncoderFeedback": mk("EncoderFeedback", max_delta=d, node_id=self.node_id,
-                                  max_age_s=c.encoder_timeout_s),
-            "TorqueSetpoint": mk("TorqueSetpoint", max_delta=d, node_id=self.node_id,
-                                 max_age_s=c.setpoint_timeout_s),
-            "DriverControl": mk("DriverControl", max_delta=d, node_id=self.node_id),
-            "ParamSet": mk("ParamSet", max_delta=d, node_id=self.node_id),
-        }
-        self._last_seq = None
+        rx = getattr(self, "rx", None)
+        if rx is None:  # receivers live as long as the driver: their counts are "since start"
+            mk = self.codec.e2e_receiver
+            self.rx = {
+                "EncoderFeedback": mk("EncoderFeedback", node_id=self.node_id),
+                "TorqueSetpoint": mk("TorqueSetpoint", node_id=self.node_id),
+                "DriverControl": mk("DriverControl", node_id=self.node_id),
+                "ParamSet": mk("ParamSet", node_id=self.node_id),
+            }
+        for r in self.rx.values():
+            r.max_delta = c.e2e_max_delta
+        # a frame older than its stream's timeout when it is processed is stale, never used
+        self.rx["EncoderFeedback"].max_age_s = c.encoder_timeout_s
+        self.rx["TorqueSetpoint"].max_age_s = c.setpoint_timeout_s
 
     @property
     def rejected_frames(self) -> int:
@@ -167,11 +196,11 @@ class DriverCore:
 
     def _setpoint_fresh(self, now_s: float) -> bool:
         t = self._last_setpoint_s
-        return t is not None and now_s - t <= self.cfg.setpoint_timeout_s
+        return t is not None and now_s - t <= self.cfg.setpoint_timeout_s + FRESH_SLACK_S
 
     def _encoder_fresh(self, now_s: float) -> bool:
         t = self._last_encoder_s
-        return t is not None and now_s - t <= self.cfg.encoder_timeout_s
+        return t is not None and now_s - t <= self.cfg.encoder_timeout_s + FRESH_SLACK_S
 
     def _check_watchdogs(self, now_s: float) -> None:
         if self.state != ENABLED:
@@ -234,7 +263,11 @@ class DriverCore:
     def _on_control(self, data: bytes, now_s: float, received_s: float | None) -> Out:
         if self.rx["DriverControl"].check(data, now_s, received_s) is not Verdict.OK:
             return []
-        f = frames.parse_driver_control(self.codec, data)
+        try:
+            f = frames.parse_driver_control(self.codec, data)
+        except ProtocolError:  # valid CRC but a Command outside the value table
+            self.decode_errors += 1
+            return []
         if f.target_node != self.node_id:
             self.bad_sequence += 1
             return []
@@ -279,17 +312,26 @@ class DriverCore:
             result = "NOT_DISABLED"
         else:
             typed = check_param(name, value)
-            if typed is None:
-                result = "OUT_OF_RANGE"
-            else:
-                self.cfg = replace(self.cfg, **{PARAMS[name][0]: typed})
-                self._build()
-                result = "OK"
-        echo = param_value(self.cfg, name) if name in PARAMS else (value if math.isfinite(value) else 0.0)
+            result = "OUT_OF_RANGE" if typed is None else self._apply(name, typed)
+        if result in ("UNKNOWN_PARAM", "BAD_FRAME") or name not in PARAMS:
+            echo = value if math.isfinite(value) else 0.0  # the request's value, as the DBC says
+        else:
+            echo = param_value(self.cfg, name)
         if result != "OK":
             self._event(now_s, "param_refused", param=name or f.param_id, value=value, result=result)
         return [frames.param_ack(self.codec, f.param_id, result, echo, self._ack_counter.next(),
                                  node_id=self.node_id)]
+
+    def _apply(self, name: str, typed: Any) -> str:
+        old = self.cfg
+        self.cfg = with_param(old, name, typed)
+        try:
+            self._build()
+        except ConfigError:  # e.g. a Q that is not positive definite with the other entries
+            self.cfg = old
+            self._build()
+            return "OUT_OF_RANGE"
+        return "OK"
 
     # ---------------------------------------------------------------- periodic
     def _heartbeat(self, now_s: float) -> Out:

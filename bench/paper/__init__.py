@@ -26,6 +26,9 @@ __all__ = ["reproduce", "main_table_text", "FIG2_OVERRIDES", "FIG3_EPS_INV"]
 #: parameter caps it at 32 N m, never reached by this 1 N m step).
 FIG2_OVERRIDES = ("controller.eps_inv=1100", "controller.tau_max=.inf", "setpoint.signal.amplitude_nm=1.0")
 FIG3_EPS_INV = (1100.0, 900.0, 700.0)
+#: Fig. 3 saturation: 20 N m (the step saturates for ~3 ms). The step profile's 30 N m makes the rise
+#: saturation-limited at both 1100 and 900, whose 2 % settling times then tie (see profiles/step.yaml).
+FIG3_TAU_MAX = 20.0
 #: Parallel spring damping used for the clean Theorem 1 sweep (see theorem_note).
 THEOREM_CLEAN_B = 0.01
 
@@ -45,7 +48,7 @@ def reproduce(outdir: Path, *, quick: bool = False) -> dict[str, Any]:
     res["fig2"] = a2
 
     # Fig. 3
-    r3 = [run("step", out, f"fig3_step_{int(e)}", (f"controller.eps_inv={e:g}",), quick) for e in FIG3_EPS_INV]
+    r3 = [run("step", out, f"fig3_step_{int(e)}", (f"controller.eps_inv={e:g}", f"controller.tau_max={FIG3_TAU_MAX:g}"), quick) for e in FIG3_EPS_INV]
     rows3 = [r.summary() for r in r3]
     res["fig3"] = {"rows": rows3, "settling_strictly_ordered": step_settling_ordered(rows3),
                    "png": figures.fig3(r3, out / "fig3_steps.png")}

@@ -253,6 +253,8 @@ class Profile:
     telemetry_decimation: int
     limits: tuple[Limit, ...]
     source: str = field(default="<string>", compare=False)
+    #: fault injection (``bench.faults`` dataclasses), validated against the DBC; () when absent
+    faults: tuple[Any, ...] = ()
 
     @property
     def setpoint_decimation(self) -> int:
@@ -280,6 +282,7 @@ TOP_KEYS = (
     "truth_decimation",
     "telemetry_decimation",
     "limits",
+    "faults",
 )
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
@@ -559,7 +562,16 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         telemetry_decimation=top.integer("telemetry_decimation", 5, ge=1, le=100000),
         limits=_parse_limits(ctx, top.raw("limits", None)),
         source=ctx.source,
+        faults=_parse_faults(ctx, top.raw("faults", None)),
     )
+
+
+def _parse_faults(ctx: Ctx, data: Any) -> tuple[Any, ...]:
+    if data is None:
+        return ()
+    from bench.faults.spec import parse_faults  # lazy: bench.faults imports this package
+
+    return parse_faults(ctx, "faults", data)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -576,7 +588,7 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
     limits: dict[str, Any] = {}
     for lim in p.limits:
         limits.setdefault(lim.metric, []).append(f"{lim.op} {lim.value!r}")
-    return {
+    out = {
         "name": p.name,
         "description": p.description,
         "duration_s": p.duration_s,
@@ -598,3 +610,6 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
         "telemetry_decimation": p.telemetry_decimation,
         "limits": {m: (v[0] if len(v) == 1 else v) for m, v in limits.items()},
     }
+    if p.faults:  # only when present, so profiles without faults dump exactly as before
+        out["faults"] = [f.as_mapping() for f in p.faults]
+    return out

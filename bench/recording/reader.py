@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,6 @@ def read_recording(path: str | Path) -> Recording:
             attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
     except FileNotFoundError as exc:
         raise RecordingError(f"{p}: no such recording") from exc
-    except (McapError, ValueError, KeyError, OSError) as exc:
+    except (McapError, ValueError, KeyError, OSError, EOFError, struct.error) as exc:
         raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
     return Recording(p, frames, events, metadata, attachments, metrics, topics)

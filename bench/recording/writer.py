@@ -17,6 +17,7 @@ the index of a cut-off file.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
@@ -47,6 +48,16 @@ _EVENT_SCHEMA = {
     "additionalProperties": True,
 }
 _METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "additionalProperties": True}
+
+
+def _finite_or_none(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    return obj
 
 
 class FrameDecoder(Protocol):
@@ -108,9 +119,11 @@ class RunWriter:
     def _put(self, channel: int, log_time_ns: int, obj: Mapping[str, Any]) -> None:
         self._seq += 1
         self._last_t = max(self._last_t, log_time_ns)
-        self._writer.add_message(
-            channel, log_time_ns, json.dumps(obj, separators=(",", ":")).encode(), log_time_ns, self._seq
-        )
+        try:
+            text = json.dumps(obj, separators=(",", ":"), allow_nan=False)
+        except ValueError:  # NaN/inf are not JSON: write null (Foxglove and every JSON reader accept it)
+            text = json.dumps(_finite_or_none(obj), separators=(",", ":"), allow_nan=False)
+        self._writer.add_message(channel, log_time_ns, text.encode(), log_time_ns, self._seq)
 
     def frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         """Record one bus frame: raw, and decoded on its message topic when it decodes.

@@ -16,6 +16,7 @@ from bench.errors import RecordingError
 from bench.profiles import Limit, Profile, load_profile_text
 from bench.protocol import Codec
 from bench.recording.reader import Recording, read_recording
+from bench.recording.writer import RunWriter
 from bench.report.metrics import compute_metrics
 from bench.report.plots import plot_run
 from bench.report.series import RunSeries, extract_series
@@ -23,6 +24,8 @@ from bench.report.series import RunSeries, extract_series
 PROFILE_ATTACHMENT = "profile.yaml"
 DBC_ATTACHMENT = "sea_bench.dbc"
 TIMING_EVENT = "timing"
+#: Implicit on every run: a recording that misses part of the profile (cut off, aborted) cannot pass.
+COVERAGE_LIMIT = Limit("coverage", ">=", 0.99)
 
 
 @dataclass(frozen=True)
@@ -119,11 +122,28 @@ def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             metrics.update({k: v for k, v in ev.items() if k != "kind"})
-    metrics.setdefault("rejected_frames", 0)
+    # frames refused by the nodes (their last heartbeats) and corrupt frames seen on the bus
+    node_rejected = sum((series.rejected_by_node or {}).values())
+    metrics["rejected_frames"] = max(node_rejected, series.bad_frames)
+    metrics["bad_frames_on_bus"] = series.bad_frames
     metrics["mode"] = rec.run.get("mode", "unknown")
+    metrics["coverage"] = metrics["samples"] / profile.n_ticks if profile.n_ticks else 0.0
     if png is not None:
         plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
-    return judge_metrics(metrics, profile.limits, profile.name)
+    return judge_metrics(metrics, profile.limits + (COVERAGE_LIMIT,), profile.name)
+
+
+def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,
+                    png: str | Path | None = None) -> Report:
+    """Judge what ``writer`` recorded (kept in memory), write the report into ``/metrics``, close the file."""
+    rec = Recording(writer.path or Path("<stream>"), writer.kept_frames or [], writer.kept_events, metadata,
+                    {k: v[1] for k, v in attachments.items()}, None)
+    report = None
+    try:
+        report = judge_run(rec, png=png)
+    finally:
+        writer.close(report.as_dict() if report is not None else None)
+    return report
 
 
 def report_json(report: Report) -> str:

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from bench.control.estimator import theta_delta_from_counts
 from bench.errors import ProtocolError
+from bench.protocol import Verdict
 from bench.recording.reader import Recording
 
 
@@ -37,6 +39,8 @@ class RunSeries:
     telemetry_v: np.ndarray
     commands_without_encoder: int
     source: str  # "encoders" or "telemetry"
+    bad_frames: int = 0  # protected frames on the bus that failed their E2E check
+    rejected_by_node: dict[int, int] | None = None  # last heartbeat RejectedFrames of each node
 
 
 def _unwrap16(prev: int | None, seq: int) -> int:
@@ -67,6 +71,9 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     tele: list[tuple[float, float, float]] = []
     last_tick: int | None = None
     early: dict[int, tuple[float, bool, bool]] = {}
+    bad_frames = 0
+    rejected_by_node: dict[int, int] = {}
+    setpoint_rx: dict[int, Any] = {}
     t0_ns = 0
     for fr in rec.frames:
         try:
@@ -75,8 +82,18 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             continue
         name, s = d.name, d.signals
         if codec.messages[name].protected and not codec.check_e2e(name, fr.data):
+            bad_frames += 1
             continue  # a corrupt frame on the bus: recorded, never used
+        if name == "Heartbeat":
+            rejected_by_node[d.node_id] = int(s["RejectedFrames"])
+            continue
         if name == "TorqueSetpoint":
+            rx = setpoint_rx.get(d.node_id)
+            if rx is None:
+                rx = setpoint_rx[d.node_id] = codec.e2e_receiver("TorqueSetpoint")
+            if rx.check(fr.data, 0.0) is not Verdict.OK:  # repeated / out of sequence: the driver refused it
+                bad_frames += 1
+                continue
             tau_d = float(s["TauD"])
             if not have_setpoint:
                 t0_ns = fr.log_time_ns
@@ -158,5 +175,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         telemetry_tau_s_nm=te[:, 1],
         telemetry_v=te[:, 2],
         commands_without_encoder=len(early),
+        bad_frames=bad_frames,
+        rejected_by_node=rejected_by_node,
         source=source,
     )

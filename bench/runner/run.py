@@ -25,9 +25,8 @@ import yaml
 from bench.errors import ConfigError, RunError
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
-from bench.recording.reader import Recording
 from bench.recording.writer import RunWriter
-from bench.report.judge import TIMING_EVENT, Report, judge_run
+from bench.report.judge import TIMING_EVENT, Report, judge_and_close
 from bench.runner.children import Children, make_workdir
 from bench.runner.timing import traffic_figures
 from bench.session import BenchFrames
@@ -85,7 +84,9 @@ class _Session:
         self._next_child_check = 0.0
 
     def send(self, frame: tuple[int, bytes]) -> None:
+        """Send and record (at send time: the recording's order is the order the bench acted in)."""
         self.bus.send(*frame)
+        self.writer.frame(time.time_ns(), *frame)
 
     def pump(self, timeout_s: float) -> None:
         """Receive (and record) frames for up to ``timeout_s``, stopping early after one frame."""
@@ -147,7 +148,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     bus = None
     bf: BenchFrames | None = None
     try:
-        bus = open_bus(opts.bus, receive_own=True)
+        bus = open_bus(opts.bus)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
         if not opts.attach:
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path)
@@ -180,12 +181,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
     writer.event(t_run[1], TIMING_EVENT, **timing)
-    rec = Recording(Path(opts.output), writer.kept_frames or [], writer.kept_events, meta, {k: v[1] for k, v in attachments.items()}, None)
-    report = None
-    try:
-        report = judge_run(rec, png=opts.png)
-    finally:
-        writer.close(report.as_dict() if report is not None else None)
+    report = judge_and_close(writer, meta, attachments, png=opts.png)
     return RunOutcome(Path(opts.output), report, timing, aborted)
 
 
@@ -293,7 +289,9 @@ def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOp
 def _shutdown(bus: Bus, bf: BenchFrames, writer: RunWriter) -> None:
     """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway)."""
     try:
-        bus.send(*bf.control("DISABLE"))
+        frame = bf.control("DISABLE")
+        bus.send(*frame)
+        writer.frame(time.time_ns(), *frame)
         writer.event(time.time_ns(), "shutdown_disable_sent")
     except Exception:  # noqa: BLE001 - the bus may be gone; the driver's setpoint watchdog still stops it
         pass

@@ -60,11 +60,12 @@ from typing import Any
 import numpy as np
 
 from bench.control import RateEstimator, ResClfQpBatch
-from bench.driver.core import DriverConfig, check_param
+from bench.driver.core import FRESH_SLACK_S, DriverConfig, check_param
 from bench.errors import ConfigError
 from bench.profiles import Profile, profile_to_dict
 from bench.profiles.loader import _build as _build_profile
 from bench.protocol import Codec
+from bench.report import judge as _judge
 from bench.report.judge import Report, judge_metrics
 from bench.report.metrics import compute_metrics
 from bench.report.series import RunSeries
@@ -90,6 +91,7 @@ _PARAM_FIELD = {
     "FEEDFORWARD": "controller.feedforward", "RATE_CUTOFF": "controller.rate_cutoff_hz",
     "COUNTS_PER_REV": "rig.encoders.counts_per_rev", "SETPOINT_TIMEOUT": "timeouts.setpoint_s",
     "ENCODER_TIMEOUT": "timeouts.encoder_s", "TELEMETRY_DECIMATION": "telemetry_decimation",
+    "Q11": "controller.Q", "Q12": "controller.Q", "Q22": "controller.Q",
 }
 _LINK_FIELDS = ("link_mass_kg", "link_length_m", "link_inertia_kgm2", "joint_damping_nms",
                 "joint_coulomb_nm", "gravity_mps2")
@@ -179,11 +181,12 @@ def _check_watchdogs(p: Profile, drv: dict[str, Any]) -> None:
     n = np.arange(p.n_ticks, dtype=np.int64)
     t = n * dt
     gap_sp = t - (n - n % m) * dt
-    if np.any(gap_sp > drv["SETPOINT_TIMEOUT"]):
+    slack = FRESH_SLACK_S  # the driver's own tolerance for float32 timeouts
+    if np.any(gap_sp > drv["SETPOINT_TIMEOUT"] + slack):
         raise ConfigError(f"the driver's setpoint watchdog ({drv['SETPOINT_TIMEOUT']:g} s) would fire between "
                           f"setpoints ({m} ticks apart); a batch only simulates healthy runs",
                           field="timeouts.setpoint_s")
-    if n.size > 1 and np.any(t[1:] - t[:-1] > drv["ENCODER_TIMEOUT"]):
+    if n.size > 1 and np.any(t[1:] - t[:-1] > drv["ENCODER_TIMEOUT"] + slack):
         raise ConfigError(f"the driver's encoder watchdog ({drv['ENCODER_TIMEOUT']:g} s) would fire between "
                           "ticks; a batch only simulates healthy runs", field="timeouts.encoder_s")
     # PlantCore: a command received at t_n is checked at t_n (difference 0): never fires for command_s > 0
@@ -388,7 +391,9 @@ def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telem
     # ---- driver (parameters as the ParamSet frames deliver them)
     drv = [_driver_values(p) for p in profiles]
     arr = lambda key: np.array([float(d[key]) for d in drv])  # noqa: E731
-    qp = ResClfQpBatch(arr("MODEL_J"), arr("MODEL_B"), arr("MODEL_K"), 1.0 / arr("EPS_INV"), arr("TAU_MAX"))
+    q = (float(drv[0]["Q11"]), float(drv[0]["Q12"]), float(drv[0]["Q22"]))  # equal across runs (checked)
+    qp = ResClfQpBatch(arr("MODEL_J"), arr("MODEL_B"), arr("MODEL_K"), 1.0 / arr("EPS_INV"), arr("TAU_MAX"),
+                       Q=None if q == (1.0, 0.0, 1.0) else [[q[0], q[1]], [q[1], q[2]]])
     dcfg = DriverConfig(control_rate_hz=p0.controller.rate_hz)
     ests = [RateEstimator(1.0 / dcfg.control_rate_hz, d["RATE_CUTOFF"]) for d in drv]
     alpha = np.array([e.alpha for e in ests])
@@ -465,7 +470,7 @@ def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telem
             jc = joint_zero_counts if joint_zero_counts is not None else enc.counts_batch(zeros, b, nb_j)
         if n % td == 0:
             i_t = n // td
-            ts_true = p0_spring(x, params, weighted)
+            ts_true = _spring_torque(x, params, weighted)
             rec.truth_tau_s_raw[i_t] = _quantize(codec, "PlantTruth", "TauSTrue", _clip(ts_true, 32.767), "truth")
             ext = dist.torque(t, q, q_dot) if dist is not None else zeros
             rec.truth_tau_ext_raw[i_t] = _quantize(codec, "PlantTruth", "TauExt", _clip(ext, 32.767), "truth")
@@ -508,7 +513,7 @@ def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telem
     return rec
 
 
-def p0_spring(x: np.ndarray, params: Any, weighted: bool) -> np.ndarray:
+def _spring_torque(x: np.ndarray, params: Any, weighted: bool) -> np.ndarray:
     """True spring torque (``plant_emulator.models.spring_torque``) of a batch state."""
     return params.k_nm_per_rad * (x[2] - x[0]) if weighted else params.k_nm_per_rad * x[0]
 
@@ -575,9 +580,16 @@ def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[
                 metrics: dict[str, Any] = {"samples": int(n_ticks), "diverged": True}
             else:
                 metrics = compute_metrics(_series_of(result, rec, j, p), p.setpoint.signal, duration_s=p.duration_s)
-            metrics["rejected_frames"] = 0
+            # the same post-processing as bench.report.judge.judge_run (no timing events offline)
+            metrics["rejected_frames"] = 0  # a healthy in-process run: no node refuses a frame
+            metrics["bad_frames_on_bus"] = 0
             metrics["mode"] = "batch"
-            rep = judge_metrics(metrics, p.limits, p.name)
+            limits = p.limits
+            implicit = getattr(_judge, "COVERAGE_LIMIT", None)
+            if implicit is not None:  # judge_run's implicit coverage limit (when the judge has one)
+                metrics["coverage"] = metrics["samples"] / p.n_ticks if p.n_ticks else 0.0
+                limits = limits + (implicit,)
+            rep = judge_metrics(metrics, limits, p.name)
             result.metrics.append(metrics)
             result.reports.append(rep)
             result.passed[i] = rep.passed and not dv[j]

@@ -23,8 +23,8 @@ from bench.errors import RunError
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec
 from bench.recording.writer import RunWriter
-from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT
-from bench.session import BenchFrames
+from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT, judge_and_close
+from bench.session import PARAM_ORDER, BenchFrames
 from plant_emulator.core import PlantConfig, PlantCore
 
 HEARTBEAT_PERIOD_S = 0.02
@@ -70,6 +70,7 @@ class SimOutcome:
     frames: int
     driver_state: str
     param_results: dict[str, str]
+    report: Any = None
 
 
 def recording_metadata(profile: Profile, codec: Codec, *, mode: str, transport: str) -> tuple[dict, dict]:
@@ -110,8 +111,9 @@ class _BenchListener:
         return []
 
 
-def simulate(profile: Profile, output: str | Path, *, codec: Codec | None = None) -> SimOutcome:
-    """Run ``profile`` offline and record it to ``output`` (MCAP). Returns a summary."""
+def simulate(profile: Profile, output: str | Path, *, codec: Codec | None = None,
+             png: str | Path | None = None) -> SimOutcome:
+    """Run ``profile`` offline, record it to ``output`` (MCAP, with its metrics). Returns a summary."""
     codec = codec or Codec.load()
     out_path = Path(output)
     meta, attachments = recording_metadata(profile, codec, mode="offline", transport="in-process")
@@ -119,14 +121,16 @@ def simulate(profile: Profile, output: str | Path, *, codec: Codec | None = None
     driver = DriverCore(codec, DriverConfig(control_rate_hz=profile.controller.rate_hz))
     bench = _BenchListener(codec)
     bf = BenchFrames(codec, profile)
-    with RunWriter(out_path, codec=codec, metadata=meta, attachments=attachments) as writer:
-        bus = InProcessBus({"bench": bench, "driver": driver, "plant": plant}, writer)
+    writer = RunWriter(out_path, codec=codec, metadata=meta, attachments=attachments, keep_frames=True)
+    bus = InProcessBus({"bench": bench, "driver": driver, "plant": plant}, writer)
+    try:
         run_sequence(bus, bench, driver, plant, bf, profile, writer)
         writer.event(int(round(profile.duration_s * 1e9)), "run_end", ticks=profile.n_ticks)
-    bad = {k: v for k, v in bench.acks.items() if v != "OK"}
-    if bad:
-        raise RunError(f"{profile.name}: driver refused parameters {bad}")
-    return SimOutcome(out_path, profile.n_ticks, bus.frames, driver.state, dict(bench.acks))
+    except BaseException:
+        writer.close()
+        raise
+    report = judge_and_close(writer, meta, attachments, png=png)
+    return SimOutcome(out_path, profile.n_ticks, bus.frames, driver.state, dict(bench.acks), report)
 
 
 def run_sequence(bus: InProcessBus, bench: _BenchListener, driver: DriverCore, plant: PlantCore,
@@ -135,6 +139,9 @@ def run_sequence(bus: InProcessBus, bench: _BenchListener, driver: DriverCore, p
     dt = profile.controller.dt_s
     for _name, frame in bf.params():
         bus.send("bench", [frame], 0.0)
+    refused = {k: v for k, v in bench.acks.items() if v != "OK"}
+    if refused or len(bench.acks) < len(PARAM_ORDER):
+        raise RunError(f"{profile.name}: driver refused parameters {refused or '(no ack)'}")
     bus.send("bench", [bf.control("ENABLE")], 0.0)
     m = bf.setpoint_period_ticks
     next_hb = 0.0

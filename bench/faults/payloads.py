@@ -1,0 +1,111 @@
+"""Raw payload surgery for fault injection (pure; bytes in, bytes out; everything from the DBC).
+
+The codec refuses to encode NaN or out-of-range values, so bad-value frames are built here at the
+bit level from the codec's :class:`~bench.protocol.codec.SignalSpec` layouts (Intel byte order),
+then given a valid profile-2 CRC so that only a value check can reject them.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+from typing import Any
+
+from bench.protocol.codec import Codec, MessageSpec, SignalSpec
+from bench.protocol.e2e import profile2_crc
+
+__all__ = [
+    "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "extreme_raw", "fix_crc",
+    "nominal_payload", "set_counter", "set_raw", "unknown_ids",
+]
+
+_F32 = struct.Struct("<f")
+FLOAT32_MAX_BITS = 0x7F7FFFFF
+NONFINITE_BITS = {"nan": 0x7FC00000, "inf": 0x7F800000, "-inf": 0xFF800000}
+_E2E = ("CRC", "AliveCounter")
+
+
+def set_raw(data: bytes, sg: SignalSpec, raw: int) -> bytes:
+    """``data`` with the bit field of ``sg`` replaced by ``raw`` (two's complement if negative)."""
+    n = len(data)
+    x = int.from_bytes(data, "little")
+    mask = (1 << sg.length) - 1
+    x = (x & ~(mask << sg.start)) | ((raw & mask) << sg.start)
+    return x.to_bytes(n, "little")
+
+
+def extreme_raw(sg: SignalSpec, extreme: str) -> int:
+    """Raw bit pattern of ``sg`` at ``extreme`` (max, min: DBC raw range; field_max, field_min: bit field)."""
+    if sg.is_float:
+        return FLOAT32_MAX_BITS if extreme in ("max", "field_max") else FLOAT32_MAX_BITS | 0x80000000
+    if extreme == "max":
+        return sg.raw_max
+    if extreme == "min":
+        return sg.raw_min
+    if sg.is_signed:
+        return (1 << (sg.length - 1)) - 1 if extreme == "field_max" else -(1 << (sg.length - 1))
+    return (1 << sg.length) - 1 if extreme == "field_max" else 0
+
+
+def fix_crc(spec: MessageSpec, data: bytes) -> bytes:
+    """Byte 0 = the correct profile-2 CRC (protected messages of the right length; else unchanged)."""
+    if spec.e2e_data_id is None or len(data) != spec.length:
+        return data
+    return bytes((profile2_crc(data, spec.e2e_data_id),)) + data[1:]
+
+
+def set_counter(spec: MessageSpec, data: bytes, counter: int) -> bytes:
+    """Alive counter (low nibble of byte 1) = ``counter``, CRC recomputed."""
+    b = bytearray(data)
+    b[1] = (b[1] & 0xF0) | (counter & 0x0F)
+    return fix_crc(spec, bytes(b))
+
+
+def value_targets(codec: Codec, name: str, signals: tuple[str, ...] | None, *,
+                  floats_only: bool) -> tuple[SignalSpec, ...]:
+    spec = codec.spec(name)
+    skip = _E2E if spec.protected else ()
+    if signals is not None:
+        return tuple(spec.by_name[s] for s in signals)
+    return tuple(s for s in spec.signals if s.name not in skip and (s.is_float or not floats_only))
+
+
+def bad_value_payload(spec: MessageSpec, data: bytes, targets: tuple[SignalSpec, ...], *,
+                      extreme: str | None = None, nonfinite: str | None = None) -> bytes:
+    """``data`` with every target signal at its extreme / non-finite value, CRC recomputed."""
+    for sg in targets:
+        raw = NONFINITE_BITS[nonfinite] if nonfinite is not None else extreme_raw(sg, extreme or "max")
+        data = set_raw(data, sg, raw)
+    return fix_crc(spec, data)
+
+
+def nominal_payload(codec: Codec, name: str, node_id: int, counter: int = 0) -> tuple[int, bytes]:
+    """A valid frame of ``name`` for ``node_id``: every value signal at the in-range value nearest 0
+    (value tables: the smallest entry; a ``TargetNode`` signal: ``node_id``), counter and CRC valid."""
+    spec = codec.spec(name)
+    sigs: dict[str, Any] = {}
+    for sg in spec.signals:
+        if spec.protected and sg.name in _E2E:
+            continue
+        if sg.name == "TargetNode":
+            sigs[sg.name] = node_id
+        elif sg.choices:
+            sigs[sg.name] = min(sg.choices)
+        elif sg.is_float:
+            sigs[sg.name] = 0.0
+        else:
+            lo = -float("inf") if sg.minimum is None else sg.minimum
+            hi = float("inf") if sg.maximum is None else sg.maximum
+            v = min(max(0.0, lo), hi)
+            sigs[sg.name] = int(v) if sg.is_integer else v
+    return codec.encode(name, sigs, node_id, counter if spec.protected else None)
+
+
+def unknown_ids(codec: Codec, node_id: int = 1) -> list[int]:
+    """One arbitration id (with ``node_id``) per 11-bit message class that the DBC does not define."""
+    known = {s.message_class for s in codec.messages.values()}
+    return [(c << 4) | node_id for c in range(0x80) if c not in known]
+
+
+def random_payload(rng: random.Random, length: int = 8) -> bytes:
+    return bytes(rng.randrange(256) for _ in range(length))

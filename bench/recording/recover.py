@@ -1,0 +1,89 @@
+"""``bench recover``: turn a cut-off recording (the bench was killed) into a valid, indexed MCAP.
+
+A killed writer leaves the header, schemas, channels, metadata, attachments and every chunk it had
+flushed (the writer flushes a chunk every 64 kB, well under 100 ms of a 5 kHz run), but no summary,
+index or footer. This reads the file record by record up to the first damaged byte and writes
+everything it could read to a new, finished file, with a ``recovered`` event saying how much.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from bench.errors import RecordingError
+from bench.recording.writer import EVENTS_TOPIC
+
+
+@dataclass(frozen=True)
+class RecoveryResult:
+    """What a recovery kept."""
+
+    output: Path
+    messages: int
+    channels: int
+    truncated: bool
+    reason: str
+
+
+def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
+    """Rebuild ``src`` into ``dst`` (default: ``<src stem>.recovered.mcap`` beside it)."""
+    src = Path(src)
+    dst = Path(dst) if dst is not None else src.with_name(src.stem + ".recovered.mcap")
+    if dst.resolve() == src.resolve():
+        raise RecordingError(f"{dst}: the recovered file must not overwrite the original")
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    attachments: list[Attachment] = []
+    truncated, reason = False, "complete"
+    try:
+        with src.open("rb") as fh:
+            try:
+                for rec in StreamReader(fh, validate_crcs=False).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Message):
+                        messages.append(rec)
+                    elif isinstance(rec, Metadata):
+                        metadata.append(rec)
+                    elif isinstance(rec, Attachment):
+                        attachments.append(rec)
+            except (McapError, ValueError, EOFError, OSError, KeyError) as exc:  # the cut-off tail
+                truncated, reason = True, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    except FileNotFoundError as exc:
+        raise RecordingError(f"{src}: no such recording") from exc
+    if not channels:
+        raise RecordingError(f"{src}: nothing recoverable (no MCAP channel records before the damage: {reason})")
+    with dst.open("wb") as out:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="sea-bench recover")
+        sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
+        cid = {old: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata))
+               for old, c in channels.items()}
+        events_ch = next((cid[o] for o, c in channels.items() if c.topic == EVENTS_TOPIC), None)
+        last_t = 0
+        kept = 0
+        for m in messages:
+            if m.channel_id in cid:
+                w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+                last_t = max(last_t, m.log_time)
+                kept += 1
+        if events_ch is not None:
+            note = {"kind": "recovered", "from": str(src), "messages": kept, "truncated": truncated, "reason": reason}
+            w.add_message(events_ch, last_t, json.dumps(note).encode(), last_t, 0)
+        for md in metadata:
+            w.add_metadata(md.name, dict(md.metadata))
+        for a in attachments:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()
+    return RecoveryResult(dst, kept, len(channels), truncated, reason)
