@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import ctypes
+import gc
 import ctypes.util
 import os
 import signal
@@ -18,6 +19,7 @@ import types
 
 _PR_SET_PDEATHSIG = 1
 _PR_SET_TIMERSLACK = 29
+SPIN_NICE = 5
 
 
 class StopFlag:
@@ -51,6 +53,42 @@ def die_with_parent(parent_pid: int | None) -> bool:
     if parent_pid is not None and os.getppid() != parent_pid:
         os.kill(os.getpid(), signal.SIGTERM)
     return armed
+
+
+class NoGC:
+    """Context: collect once, freeze what exists, and pause the cyclic collector (refcounting still
+    frees everything the loops drop). A gen-2 collection of a process that imported numpy and scipy
+    stalls for milliseconds: longer than a 5 kHz loop's watchdog."""
+
+    def __enter__(self) -> NoGC:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        gc.enable()
+        gc.unfreeze()
+
+
+def pin_to_cpu(cpu: int | None) -> bool:
+    """Pin this process to one CPU (Linux); None: leave it. True if pinned."""
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        os.sched_setaffinity(0, {cpu % (os.cpu_count() or 1)})
+        return True
+    except OSError:
+        return False
+
+
+def lower_priority(increment: int = SPIN_NICE) -> bool:
+    """Raise this process's nice value, so the scheduler runs any waking task before it."""
+    try:
+        os.nice(increment)
+        return True
+    except OSError:
+        return False
 
 
 def set_timer_slack(ns: int = 1000) -> bool:

@@ -16,12 +16,15 @@ from __future__ import annotations
 import ipaddress
 import os
 import socket
+import struct
+import time
 import secrets
 from dataclasses import dataclass, field
 from collections import deque
 from typing import Any, NamedTuple
 
 import can
+import msgpack
 
 from bench.errors import ConfigError, TransportError
 
@@ -32,6 +35,7 @@ _PORT_BASE = 43200
 _PORT_SPAN = 2000
 RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
 _IPV6_MULTICAST_ALL = 29  # linux/in6.h; not exported by the socket module
+_SO_TIMESTAMPNS = 35  # asm-generic/socket.h; python-can enables it on its multicast socket
 
 
 class Frame(NamedTuple):
@@ -181,6 +185,13 @@ class Bus:
         # (they come back in send order).
         self._echoes: deque[tuple[int, bytes]] | None = (
             deque(maxlen=4096) if config.host_local and not receive_own else None)
+        self._raw: socket.socket | None = None
+        if config.host_local:
+            try:
+                self._raw = socket.socket(fileno=os.dup(bus.fileno()))
+                self._raw.setblocking(False)
+            except (OSError, NotImplementedError, AttributeError):
+                self._raw = None
 
     def send(self, arbitration_id: int, data: bytes) -> None:
         """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it)."""
@@ -210,8 +221,51 @@ class Bus:
                 continue
             return frame
 
+    def drain(self) -> list[Frame]:
+        """Every frame already queued, without waiting (own echoes dropped as in :meth:`recv`).
+
+        On the host-local bus this reads python-can's socket directly (one ``recvmsg`` and one msgpack
+        unpack per frame, about a third of ``recv``'s cost): the recorder of a realtime run drains
+        thousands of frames a second and every microsecond it spends is taken from the loop.
+        """
+        if self._raw is None:
+            out = []
+            while (fr := self.recv(0.0)) is not None:
+                out.append(fr)
+            return out
+        out = []
+        sock, anc = self._raw, socket.CMSG_SPACE(16)
+        echoes = self._echoes
+        unpack = msgpack.unpackb
+        while True:
+            try:
+                blob, ancdata, _flags, _addr = sock.recvmsg(4096, anc)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError as exc:
+                raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+            try:
+                d = unpack(blob, raw=False)
+                fid, data = d["arbitration_id"], bytes(d["data"])
+                if d.get("is_extended_id") or d.get("is_error_frame") or d.get("is_remote_frame"):
+                    continue
+            except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+                continue  # not a python-can datagram: nothing for a CAN recorder
+            if echoes and echoes[0] == (fid, data):
+                echoes.popleft()
+                continue
+            ts = time.time()
+            for level, kind, cdata in ancdata:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, nsec = struct.unpack_from("@qq", cdata)
+                    ts = sec + nsec * 1e-9
+            out.append(Frame(ts, fid, data))
+
     def close(self) -> None:
         """Shut the bus down (idempotent)."""
+        if self._raw is not None:
+            self._raw.close()
+            self._raw = None
         try:
             self._bus.shutdown()
         except can.CanError:

@@ -36,6 +36,8 @@ def emulate(
     driver_node_id: Annotated[int, typer.Option(help="node id of the driver this rig is wired to")] = 1,
     duration_s: Annotated[float | None, typer.Option(help="realtime: stop after this long (default: run until stopped)")] = None,
     gate_setpoints: Annotated[bool, typer.Option(help="lockstep: also wait for each setpoint at setpoint boundaries")] = True,
+    spin: Annotated[bool, typer.Option(help="busy-poll the bus (exact ticks, no wake-up latency; one core busy)")] = False,
+    cpu: Annotated[int | None, typer.Option(help="pin the process to this CPU")] = None,
     stats_json: Annotated[Path | None, typer.Option(help="write the loop's timing figures here at exit")] = None,
     parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
@@ -46,7 +48,7 @@ def emulate(
     on arrival (zero-order hold) and zero torque when commands stop.
     """
     from bench.errors import ConfigError
-    from bench.procutil import StopFlag, die_with_parent, set_timer_slack
+    from bench.procutil import NoGC, StopFlag, die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
     from bench.profiles import load_profile
     from bench.protocol import Codec
     from bench.transport import open_bus
@@ -59,6 +61,9 @@ def emulate(
     stop = StopFlag()
     die_with_parent(parent_pid)
     set_timer_slack()
+    pin_to_cpu(cpu)
+    if spin:
+        lower_priority()  # a busy-polling loop must yield the CPU to anything else that wakes up
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
@@ -68,10 +73,12 @@ def emulate(
             echo_err(f"plant-emulator: {prof.name} ({prof.rig.kind}) {mode} on {cfg.describe()}")
         if mode == "realtime":
             max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
-            stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks)
+            with NoGC():
+                stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin)
         else:
             stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
-                                 setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints)
+                                 setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
+                                 spin=spin)
     figures = stats.as_dict()
     if stats_json is not None:
         stats_json.write_text(json.dumps(figures))

@@ -3,7 +3,8 @@
 realtime: tick n starts at wall time t0 + n*dt: the plant integrates up to it, sends EncoderFeedback n
 (and PlantTruth, heartbeat), then waits for frames. A MotorCommand is applied on arrival: the state is
 integrated up to the arrival instant with the old torque, then the new torque is held (zero-order hold),
-like a real actuator. A tick that starts more than one period late skips ahead (counted). Measured:
+like a real actuator. A tick that starts more than one period late (the host stalled the process) lets the emulation clock
+slip by the stall instead of jumping the physics ahead (counted: overruns, slip_s). Measured:
 latency from sending encoder n to applying its command, and late cycles (ticks whose command was not
 applied before the next tick started).
 
@@ -38,7 +39,9 @@ class PlantLoopStats:
     ticks: int = 0
     elapsed_s: float = 0.0
     late_cycles: int = 0
-    skipped_ticks: int = 0
+    skipped_ticks: int = 0  # lockstep never skips; realtime slips instead (overruns, slip_s)
+    overruns: int = 0
+    slip_s: float = 0.0
     commands_applied: int = 0
     command_timeouts: int = 0
     rejected_frames: int = 0
@@ -63,27 +66,42 @@ def _send_all(bus: Bus, out: list[tuple[int, bytes]]) -> None:
 
 
 def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
-                 clock: Callable[[], float] = time.time, max_ticks: int | None = None) -> PlantLoopStats:
-    """Run against the wall clock until ``should_stop()`` (or ``max_ticks``)."""
+                 clock: Callable[[], float] = time.time, max_ticks: int | None = None,
+                 spin: bool = False) -> PlantLoopStats:
+    """Run against the wall clock until ``should_stop()`` (or ``max_ticks``).
+
+    ``spin``: poll instead of sleeping until the next tick or frame (exact tick starts and no
+    wake-up latency for commands; keeps one core busy).
+    """
     stats = PlantLoopStats("realtime")
     dt = plant.cfg.dt_s
     cmd_id = plant.command_frame_id
+    sp_id = plant.codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
     sent_at: dict[int, float] = {}
     answered = True
+    measuring = False  # the figures cover the run proper: from the first setpoint on the bus
+    t_measure = 0.0
     t0 = clock()
     n = 0
     while not should_stop() and (max_ticks is None or n < max_ticks):
         now = clock() - t0
         t_tick = n * dt
         if now >= t_tick:
-            if now >= t_tick + dt:  # more than a period late: skip to the current tick
-                skip = int(now / dt) - n
-                stats.skipped_ticks += skip
-                stats.late_cycles += skip
-                n += skip
-                t_tick = n * dt
+            late = 0
+            if now >= t_tick + dt:
+                # More than a period late: the host stalled this process (seen here: a pinned, spinning
+                # loop on an otherwise idle 2-vCPU VM loses 1-8 ms several times a second). Let the
+                # emulation clock slip instead of jumping the physics ahead with a stale command:
+                # the driver saw no encoder frame during the stall either. Counted and reported.
+                slip = now - t_tick
+                t0 += slip
+                now -= slip
+                late = 1
+                if measuring:
+                    stats.overruns += 1
+                    stats.slip_s += slip
             if not answered and n:
-                stats.late_cycles += 1
+                late += 1
             plant.integrate_to(t_tick)
             plant.tick = n
             out = plant.emit()
@@ -92,27 +110,34 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
             _send_all(bus, plant.heartbeat(now))
             answered = False
             n += 1
-            stats.ticks += 1
+            if measuring:
+                stats.ticks += 1
+                stats.late_cycles += late
             continue
-        fr = bus.recv(t_tick - now)
-        if fr is None or fr.arbitration_id != cmd_id:
+        fr = bus.recv(0.0 if spin else t_tick - now)
+        if fr is None:
+            continue
+        if fr.arbitration_id != cmd_id:
+            if not measuring and fr.arbitration_id == sp_id:
+                measuring, t_measure = True, clock() - t0
             continue
         t_rx = clock() - t0
         plant.integrate_to(t_rx)
         before = plant.commands_applied
         plant.on_frame(fr.arbitration_id, fr.data, t_rx, fr.timestamp_s - t0)
         if plant.commands_applied != before:
-            stats.commands_applied += 1
             seq = plant.last_command_seq
             t_sent = sent_at.pop(seq, None)
-            if t_sent is not None:
-                stats.latencies_s.append(t_rx - t_sent)
-                if seq == (n - 1) & 0xFFFF:
-                    answered = True
+            if measuring:
+                stats.commands_applied += 1
+                if t_sent is not None:
+                    stats.latencies_s.append(t_rx - t_sent)
+            if t_sent is not None and seq == (n - 1) & 0xFFFF:
+                answered = True
         if len(sent_at) > 64:
             for k in list(sent_at)[:-16]:
                 del sent_at[k]
-    stats.elapsed_s = clock() - t0
+    stats.elapsed_s = clock() - t0 - t_measure if measuring else 0.0
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
     return stats
@@ -120,7 +145,7 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
 
 def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *, n_ticks: int,
                  setpoint_period_ticks: int, gate_setpoints: bool = True, stall_timeout_s: float = 10.0,
-                 clock: Callable[[], float] = time.monotonic) -> PlantLoopStats:
+                 clock: Callable[[], float] = time.monotonic, spin: bool = False) -> PlantLoopStats:
     """Advance tick by tick, gated by the driver's commands (and the bench's setpoints)."""
     stats = PlantLoopStats("lockstep")
     codec = plant.codec
@@ -135,7 +160,7 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
         while not done():
             if should_stop():
                 return False
-            fr = bus.recv(0.05)
+            fr = bus.recv(0.0 if spin else 0.05)
             if fr is None:
                 if clock() - t_last > stall_timeout_s:
                     raise PlantError(f"lockstep tick {plant.tick}: no {what} for {stall_timeout_s:g} s")

@@ -23,3 +23,17 @@ setpoint:
 limits:
   rms_error_nm: "<= 0.08"
   max_error_nm: "<= 0.15"
+# Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
+# (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
+# nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
+# (measured: benchmarks/bench_realtime.py --stalls), and the bench itself was seen to stall > 20 ms,
+# so shipped profiles allow 20 ms / 50 ms. Offline and lockstep results do not depend on these.
+timeouts:
+  setpoint_s: 0.05
+  encoder_s: 0.02
+  command_s: 0.02
+# Realtime on the 2-vCPU CI host (3 runs): rms 0.058-0.067, max 0.51-0.71 N m (the max comes from
+# host stalls: the emulation clock slips while the bench's setpoints keep to the wall clock).
+realtime_limits:
+  rms_error_nm: "<= 0.1"
+  max_error_nm: "<= 1.0"

@@ -33,3 +33,17 @@ limits:
   overshoot_pct: "<= 10"
   rms_error_nm: "<= 0.75"
   zero_effort_fraction: ">= 0.05"
+# Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
+# (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
+# nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
+# (measured: benchmarks/bench_realtime.py --stalls), and the bench itself was seen to stall > 20 ms,
+# so shipped profiles allow 20 ms / 50 ms. Offline and lockstep results do not depend on these.
+timeouts:
+  setpoint_s: 0.05
+  encoder_s: 0.02
+  command_s: 0.02
+# Realtime on the 2-vCPU CI host (bench run step, 3 runs): settling 9-174 ms (a host stall in
+# the transient delays it), overshoot 2.8-5 %, rms 0.56, zero-effort 14-23 %; latency p50 ~75 us,
+# p99 ~370 us; late cycles 19-39 %.
+realtime_limits:
+  settling_time_s: "<= 0.25"

@@ -268,7 +268,7 @@ def test_stale_counter_is_repeated_with_a_valid_crc(buses):
     assert all((got[k].data[1] & 0xF) == 7 for k in IN)  # frozen at the last counter before the window
     # apart from the counter (and CRC) the payload is the original
     assert all(got[k].data[2:] == setpoint(k)[1][2:] for k in IN)
-    assert verdicts[16] is Verdict.WRONG_SEQUENCE or verdicts[16] is Verdict.OK
+    assert verdicts[16] is Verdict.WRONG_SEQUENCE  # the real counter jumped on meanwhile (0 after 7)
 
 
 def test_bad_crc_is_a_crc_error(buses):

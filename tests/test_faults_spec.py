@@ -226,3 +226,34 @@ def test_faults_file_missing(tmp_path):
     with pytest.raises(ConfigError) as ei:
         load_faults_file(Path(tmp_path) / "nope.json")
     assert "cannot read" in str(ei.value)
+
+
+# ------------------------------------------------------------------ fuzz: a spec or a clear error
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_KEYS = ["type", "node", "message", "t_start_s", "t_end_s", "every_n", "probability", "seed", "delay_s",
+         "copies", "max_hold_s", "how", "bit", "dlc", "signals", "extreme", "value", "rate_hz", "node_id",
+         "id", "payload", "node_ids", "unknown_ids", "target", "duration_s"]
+_VALUES = ["drop", "delay", "corrupt", "flood", "foreign", "nonfinite", "out_of_range", "stop_process",
+           "bench", "plant", "driver", "TorqueSetpoint", "ParamSet", "*", "bit_flip", "wrong_dlc", "nan", "max"]
+_scalar = st.one_of(st.none(), st.booleans(), st.integers(-5, 2**64), st.floats(allow_nan=True),
+                    st.sampled_from(_VALUES), st.text(max_size=6))
+_value = st.recursive(_scalar, lambda k: st.one_of(st.lists(k, max_size=3), st.dictionaries(st.text(max_size=4), k, max_size=3)),
+                      max_leaves=6)
+_item = st.dictionaries(st.sampled_from(_KEYS), _value, max_size=8)
+
+
+_mutated = st.builds(lambda base, k, v, drop: {**{a: b for a, b in base.items() if a != drop}, k: v},
+                     st.sampled_from(ALL_KINDS), st.sampled_from(_KEYS), _value, st.sampled_from(_KEYS))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.one_of(st.lists(st.one_of(_item, _mutated, _value), max_size=4), _value))
+def test_any_faults_data_gives_specs_or_a_config_error(data):
+    try:
+        fs = parse_faults(None, "faults", data)
+    except ConfigError as e:
+        assert e.field and e.field.startswith("faults")
+        return
+    assert check_faults(list(fs)) == fs

@@ -150,8 +150,13 @@ class RateEstimator:
         self._prev = None
         self._rate = 0.0
 
-    def update(self, theta: Any) -> Any:
-        """Take the next sample (rad; float or array) and return the rate estimate (rad/s)."""
+    def update(self, theta: Any, steps: int = 1) -> Any:
+        """Take the next sample (rad; float or array) and return the rate estimate (rad/s).
+
+        ``steps``: sample periods since the previous sample (> 1 when samples were lost): the
+        difference is divided by the real interval and the low-pass advances that many periods, so a
+        lost frame does not turn into a rate spike.
+        """
         prev = self._prev
         if isinstance(theta, np.ndarray):
             theta = np.array(theta, dtype=np.float64)  # own copy: caller may mutate theirs
@@ -163,12 +168,17 @@ class RateEstimator:
             self._prev = theta
             self._rate = 0.0
             return 0.0
-        d = (theta - prev) * self._inv_dt
+        if steps == 1:
+            d = (theta - prev) * self._inv_dt
+            a = self.alpha
+        else:
+            d = (theta - prev) * (self._inv_dt / steps)
+            a = 1.0 - (1.0 - self.alpha) ** steps
         self._prev = theta
         if self._plain:
             rate = d
         else:
             r = self._rate
-            rate = r + self.alpha * (d - r)
+            rate = r + a * (d - r)
         self._rate = rate
         return rate.copy() if isinstance(rate, np.ndarray) else rate

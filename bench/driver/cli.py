@@ -30,6 +30,8 @@ def drive(
     port: PortOpt = None,
     node_id: Annotated[int, typer.Option(help="driver (axis) node id, 1..13")] = 1,
     rate_hz: Annotated[float, typer.Option(help="control rate the encoder frames arrive at (rate estimator)")] = 5000.0,
+    spin: Annotated[bool, typer.Option(help="busy-poll the bus (no wake-up latency; keeps one core busy)")] = False,
+    cpu: Annotated[int | None, typer.Option(help="pin the process to this CPU")] = None,
     parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log state changes to stderr")] = False,
 ) -> None:
@@ -40,7 +42,7 @@ def drive(
     from bench.driver.core import DriverConfig, DriverCore
     from bench.driver.process import run_driver
     from bench.errors import ConfigError
-    from bench.procutil import StopFlag, die_with_parent, set_timer_slack
+    from bench.procutil import NoGC, StopFlag, die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
     from bench.protocol import Codec
     from bench.transport import open_bus
 
@@ -52,13 +54,17 @@ def drive(
     stop = StopFlag()
     die_with_parent(parent_pid)
     set_timer_slack()
+    pin_to_cpu(cpu)
+    if spin:
+        lower_priority()  # a busy-polling loop must yield the CPU to anything else that wakes up
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
     core = DriverCore(codec, DriverConfig(node_id=node_id, control_rate_hz=rate_hz))
     with open_bus(cfg) as bus:
         if verbose:
             echo_err(f"motor-driver: node {node_id} on {cfg.describe()}")
-        stats = run_driver(bus, core, lambda: bool(stop))
+        with NoGC():
+            stats = run_driver(bus, core, lambda: bool(stop), spin=spin)
     if verbose:
         echo_err(f"motor-driver: stopped; {stats.commands} commands, {core.rejected_frames} frames rejected")
 

@@ -221,6 +221,7 @@ class DriverCore:
             return []
         seq = s["Seq"]
         last = self._last_seq
+        step = 1
         if last is not None:
             step = (seq - last) & 0xFFFF
             if step == 0 or step >= 0x8000:
@@ -234,7 +235,7 @@ class DriverCore:
         self._last_encoder_s = now_s
         c = self.cfg
         theta = theta_delta_from_counts(s["MotorCounts"], s["JointCounts"], c.counts_per_rev)
-        rate = self.estimator.update(theta)
+        rate = self.estimator.update(theta, step)  # step > 1: ticks the plant skipped or frames lost
         tau_d, tau_d_dot, tau_d_ddot = self._tau_d
         if not c.feedforward:
             tau_d_dot = tau_d_ddot = 0.0

@@ -29,8 +29,13 @@ class DriverLoopStats:
 
 
 def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
-               poll_period_s: float = 0.001, clock: Callable[[], float] = time.time) -> DriverLoopStats:
-    """Serve the bus until ``should_stop()``; returns the loop's counters."""
+               poll_period_s: float = 0.001, clock: Callable[[], float] = time.time,
+               spin: bool = False) -> DriverLoopStats:
+    """Serve the bus until ``should_stop()``; returns the loop's counters.
+
+    ``spin``: poll the bus without sleeping (one core busy, but no wake-up latency: on a VM a
+    wake-up costs tens of microseconds, a quarter of a 5 kHz period).
+    """
     stats = DriverLoopStats()
     t0 = clock()
     next_poll = 0.0
@@ -38,7 +43,7 @@ def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
     send = bus.send
     while not should_stop():
         now = clock() - t0
-        fr = bus.recv(max(0.0, next_poll - now))
+        fr = bus.recv(0.0 if spin else max(0.0, next_poll - now))
         now = clock() - t0
         if fr is not None:
             stats.frames_in += 1

@@ -26,7 +26,9 @@ message: then nothing is injected until the first frame of that message is sent 
 Every injection is an :class:`Injection` appended to ``injections`` and passed to ``log``;
 ``write_log(path)`` writes them as JSON lines. With no bus fault for this node ``send``/``recv`` are
 ``inner``'s own bound methods (zero overhead); with faults outside their windows a send costs one
-clock read and one comparison (see ``benchmarks``-style figure in ``tests/test_faults_bus.py``).
+clock read and a few comparisons. Measured (CPython 3.11, null inner bus): about 0.23 us per send with
+no open window, 0.5 us with a window open for another message, 1.4 us for a matching frame that
+is not selected; ``tests/test_faults_bus.py`` prints the figure against the virtual bus.
 """
 
 from __future__ import annotations

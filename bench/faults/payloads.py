@@ -8,7 +8,6 @@ then given a valid profile-2 CRC so that only a value check can reject them.
 from __future__ import annotations
 
 import random
-import struct
 from typing import Any
 
 from bench.protocol.codec import Codec, MessageSpec, SignalSpec
@@ -16,10 +15,9 @@ from bench.protocol.e2e import profile2_crc
 
 __all__ = [
     "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "extreme_raw", "fix_crc",
-    "nominal_payload", "set_counter", "set_raw", "unknown_ids",
+    "nominal_payload", "random_payload", "set_counter", "set_raw", "unknown_ids", "value_targets",
 ]
 
-_F32 = struct.Struct("<f")
 FLOAT32_MAX_BITS = 0x7F7FFFFF
 NONFINITE_BITS = {"nan": 0x7FC00000, "inf": 0x7F800000, "-inf": 0xFF800000}
 _E2E = ("CRC", "AliveCounter")

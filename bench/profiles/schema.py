@@ -255,6 +255,16 @@ class Profile:
     source: str = field(default="<string>", compare=False)
     #: fault injection (``bench.faults`` dataclasses), validated against the DBC; () when absent
     faults: tuple[Any, ...] = ()
+    #: limits that replace ``limits`` metric by metric for runs over a real bus in real time
+    #: (realtime and attached): they add the host's and the transport's latency and jitter
+    realtime_limits: tuple[Limit, ...] = ()
+
+    def limits_for(self, mode: str) -> tuple[Limit, ...]:
+        """The limits that judge a run in ``mode`` (offline, lockstep, realtime, attached, batch)."""
+        if mode not in ("realtime", "attached") or not self.realtime_limits:
+            return self.limits
+        replaced = {lim.metric for lim in self.realtime_limits}
+        return tuple(lim for lim in self.limits if lim.metric not in replaced) + self.realtime_limits
 
     @property
     def setpoint_decimation(self) -> int:
@@ -282,6 +292,7 @@ TOP_KEYS = (
     "truth_decimation",
     "telemetry_decimation",
     "limits",
+    "realtime_limits",
     "faults",
 )
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
@@ -485,10 +496,10 @@ def _tn(v: Any) -> str:
     return type_name(v)
 
 
-def _parse_limits(ctx: Ctx, data: Any) -> tuple[Limit, ...]:
+def _parse_limits(ctx: Ctx, data: Any, key: str = "limits") -> tuple[Limit, ...]:
     if data is None:
         return ()
-    o = ctx.obj("limits", data, METRICS)
+    o = ctx.obj(key, data, METRICS)
     out: list[Limit] = []
     for metric in METRICS:
         if metric not in o.data:
@@ -561,6 +572,7 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         truth_decimation=top.integer("truth_decimation", 5, ge=1, le=100000),
         telemetry_decimation=top.integer("telemetry_decimation", 5, ge=1, le=100000),
         limits=_parse_limits(ctx, top.raw("limits", None)),
+        realtime_limits=_parse_limits(ctx, top.raw("realtime_limits", None), "realtime_limits"),
         source=ctx.source,
         faults=_parse_faults(ctx, top.raw("faults", None)),
     )
@@ -610,6 +622,11 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
         "telemetry_decimation": p.telemetry_decimation,
         "limits": {m: (v[0] if len(v) == 1 else v) for m, v in limits.items()},
     }
+    if p.realtime_limits:
+        rt: dict[str, list[str]] = {}
+        for lim in p.realtime_limits:
+            rt.setdefault(lim.metric, []).append(f"{lim.op} {lim.value!r}")
+        out["realtime_limits"] = {m: (v[0] if len(v) == 1 else v) for m, v in rt.items()}
     if p.faults:  # only when present, so profiles without faults dump exactly as before
         out["faults"] = [f.as_mapping() for f in p.faults]
     return out

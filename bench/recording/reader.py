@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 from bench.errors import RecordingError
 from bench.recording.frame import RawFrame
-from bench.recording.writer import EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC
+from bench.recording.writer import CAPTURE_TOPIC, EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC, unpack_capture
 
 
 @dataclass(frozen=True)
@@ -51,15 +51,20 @@ def read_recording(path: str | Path) -> Recording:
             events: list[tuple[int, dict[str, Any]]] = []
             metrics: dict[str, Any] | None = None
             topics: dict[str, int] = {}
+            captured: list[RawFrame] = []
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 topics[channel.topic] = topics.get(channel.topic, 0) + 1
                 if channel.topic == RAW_TOPIC:
                     obj = json.loads(message.data)
                     frames.append(RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"])))
+                elif channel.topic == CAPTURE_TOPIC:
+                    captured.extend(unpack_capture(message.data))
                 elif channel.topic == EVENTS_TOPIC:
                     events.append((message.log_time, json.loads(message.data)))
                 elif channel.topic == METRICS_TOPIC:
                     metrics = json.loads(message.data)
+            if not frames and captured:  # a capture-mode run cut off before close (see bench recover)
+                frames = captured
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
     except FileNotFoundError as exc:

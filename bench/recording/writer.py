@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
@@ -28,6 +29,10 @@ from bench.errors import ProtocolError, RecordingError
 from bench.recording.frame import RawFrame
 
 RAW_TOPIC = "/can/raw"
+CAPTURE_TOPIC = "/can/capture"
+CAPTURE_ENCODING = "sea_bench.capture.v1"  # frames: <q log_time_ns, H id, B dlc, dlc bytes> repeated
+CAPTURE_BATCH = 512
+_CAPTURE_HEAD = struct.Struct("<qHB")
 EVENTS_TOPIC = "/bench/events"
 METRICS_TOPIC = "/metrics"
 DECODED_PREFIX = "/can/"
@@ -48,6 +53,25 @@ _EVENT_SCHEMA = {
     "additionalProperties": True,
 }
 _METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "additionalProperties": True}
+
+
+def pack_capture(batch: list[RawFrame]) -> bytes:
+    """Frames as one /can/capture payload."""
+    head = _CAPTURE_HEAD.pack
+    return b"".join(head(f.log_time_ns, f.arbitration_id, len(f.data)) + f.data for f in batch)
+
+
+def unpack_capture(blob: bytes) -> list[RawFrame]:
+    """The frames of one /can/capture payload (a truncated tail is dropped)."""
+    out, i, n, size = [], 0, len(blob), _CAPTURE_HEAD.size
+    while i + size <= n:
+        t, fid, dlc = _CAPTURE_HEAD.unpack_from(blob, i)
+        i += size
+        if i + dlc > n:
+            break
+        out.append(RawFrame(t, fid, bytes(blob[i:i + dlc])))
+        i += dlc
+    return out
 
 
 def _finite_or_none(obj: Any) -> Any:
@@ -82,7 +106,7 @@ class RunWriter:
         attachments: Mapping[str, tuple[str, bytes]] = (),  # type: ignore[assignment]
         chunk_size: int = 64 * 1024,
         keep_frames: bool = False,
-        decode_live: bool = True,
+        capture: bool = False,
     ) -> None:
         self._own_stream = not hasattr(output, "write")
         try:
@@ -102,7 +126,14 @@ class RunWriter:
         self.frames_written = 0
         self.kept_frames: list[RawFrame] | None = [] if keep_frames else None
         self.kept_events: list[tuple[int, dict[str, Any]]] = []
-        self._deferred: list[RawFrame] | None = None if decode_live else []
+        # capture mode (realtime runs): frames are kept in memory and written every
+        # CAPTURE_BATCH frames as one compact binary message on /can/capture; the per-frame /can/raw
+        # and decoded topics are written by close(). A recorder on a loaded 2-core host spends ~3x
+        # less per frame that way, and a killed run still leaves its frames in the file.
+        self._deferred: list[RawFrame] | None = [] if capture else None
+        self._capture_from = 0
+        self._capture_ch = self._writer.register_channel(topic=CAPTURE_TOPIC, message_encoding=CAPTURE_ENCODING,
+                                                         schema_id=0) if capture else None
         self.decode_errors = 0
         self._closed = False
         for name, data in dict(metadata).items():
@@ -128,19 +159,42 @@ class RunWriter:
     def frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         """Record one bus frame: raw, and decoded on its message topic when it decodes.
 
-        With ``decode_live=False`` only the raw frame is written now (cheap, for realtime runs) and the
-        decoded topics are written by :meth:`close`.
+        In capture mode the frame is only kept (and batched to /can/capture); :meth:`close` writes
+        the raw and decoded topics.
         """
-        self._put(self._raw_ch, log_time_ns, {"id": arbitration_id, "dlc": len(data), "data": data.hex()})
         self.frames_written += 1
-        if self.kept_frames is not None or self._deferred is not None:
+        if log_time_ns > self._last_t:
+            self._last_t = log_time_ns
+        deferred = self._deferred
+        if deferred is not None:
             rf = RawFrame(log_time_ns, arbitration_id, bytes(data))
+            deferred.append(rf)
             if self.kept_frames is not None:
                 self.kept_frames.append(rf)
-            if self._deferred is not None:
-                self._deferred.append(rf)
-                return
+            if len(deferred) - self._capture_from >= CAPTURE_BATCH:
+                self.flush_capture()
+            return
+        if self.kept_frames is not None:
+            self.kept_frames.append(RawFrame(log_time_ns, arbitration_id, bytes(data)))
+        self._raw_message(log_time_ns, arbitration_id, data)
         self._decoded_frame(log_time_ns, arbitration_id, data)
+
+    def flush_capture(self) -> None:
+        """Write the frames captured since the last flush as one /can/capture message."""
+        deferred = self._deferred
+        if deferred is None or self._capture_from >= len(deferred):
+            return
+        batch = deferred[self._capture_from:]
+        self._capture_from = len(deferred)
+        self._seq += 1
+        self._writer.add_message(self._capture_ch, batch[0].log_time_ns, pack_capture(batch),
+                                 batch[-1].log_time_ns, self._seq)
+
+    def _raw_message(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
+        self._seq += 1  # formatted directly: the raw topic is written for every frame of a run
+        self._writer.add_message(self._raw_ch, log_time_ns,
+                                 b'{"id":%d,"dlc":%d,"data":"%s"}' % (arbitration_id, len(data), data.hex().encode()),
+                                 log_time_ns, self._seq)
 
     def _decoded_frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         try:
@@ -169,7 +223,9 @@ class RunWriter:
             return
         self._closed = True
         try:
+            self.flush_capture()
             for rf in self._deferred or ():
+                self._raw_message(rf.log_time_ns, rf.arbitration_id, rf.data)
                 self._decoded_frame(rf.log_time_ns, rf.arbitration_id, rf.data)
             if metrics is not None:
                 self._put(self._metrics_ch, self._last_t, metrics)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.report.judge import TIMING_EVENT, Report, judge_and_close
+from bench.procutil import NoGC
 from bench.runner.children import Children, make_workdir
 from bench.runner.timing import traffic_figures
 from bench.session import BenchFrames
@@ -48,6 +50,9 @@ class RunOptions:
     startup_timeout_s: float = 20.0
     reply_timeout_s: float = 2.0
     png: Path | None = None
+    #: children busy-poll the bus and are pinned to their own CPUs (see README, "Timing")
+    spin: str = "both"  # which children busy-poll: none, plant, driver, both (see README, Timing)
+    pin_cpus: bool = True
     #: called as hook(fraction_done, {child name: pid}) while streaming (fault injection, tests)
     hook: Callable[[float, dict[str, int]], None] | None = None
 
@@ -78,30 +83,46 @@ class _Session:
         self.acks: dict[str, str] = {}
         self.last_cmd_seq: int | None = None
         self.commands = 0
+        self.cpu_pct: float | None = None  # the bench's own CPU use while streaming (realtime)
+        self.ticks_since_start = 0  # encoder frames heard since the first setpoint
+        self._streaming = False
+        self._sp_id = codec.frame_id("TorqueSetpoint", node_id)
+        self._enc_id = codec.frame_id("EncoderFeedback", node_id)
         self._hb_class = codec.spec("Heartbeat").message_class
         self._ack_id = codec.frame_id("ParamAck", node_id)
         self._cmd_id = codec.frame_id("MotorCommand", node_id)
         self._next_child_check = 0.0
 
     def send(self, frame: tuple[int, bytes]) -> None:
-        """Send and record (at send time: the recording's order is the order the bench acted in)."""
+        """Record what is queued, then send and record the frame: the recording's order is the
+        order in which the bench heard and acted (what was on the bus before each setpoint)."""
+        self.drain()
         self.bus.send(*frame)
         self.writer.frame(time.time_ns(), *frame)
+        if frame[0] == self._sp_id:
+            self._streaming = True
 
     def pump(self, timeout_s: float) -> None:
         """Receive (and record) frames for up to ``timeout_s``, stopping early after one frame."""
         fr = self.bus.recv(timeout_s)
+        self._check_children()
+        if fr is not None:
+            self._take(fr)
+
+    def _check_children(self) -> None:
         now = time.monotonic()
         if now >= self._next_child_check:
             self._next_child_check = now + 0.01
             dead = self.children.dead()
             if dead is not None:
                 raise RunError(dead.describe_exit())
-        if fr is None:
-            return
+
+    def _take(self, fr) -> None:
         fid, data = fr.arbitration_id, fr.data
         self.writer.frame(int(fr.timestamp_s * 1e9), fid, data)
-        if fid == self._cmd_id:
+        if fid == self._enc_id:
+            self.ticks_since_start += self._streaming
+        elif fid == self._cmd_id:
             if len(data) == 8 and self.codec.check_e2e("MotorCommand", data):
                 self.last_cmd_seq = data[4] | (data[5] << 8)
                 self.commands += 1
@@ -111,6 +132,14 @@ class _Session:
         elif fid == self._ack_id:
             f = frames.parse_param_ack(self.codec, data)
             self.acks[f.param_name or str(f.param_id)] = f.result
+
+    def drain(self) -> int:
+        """Record every frame already queued, without sleeping; returns how many."""
+        frames_ = self.bus.drain()
+        for fr in frames_:
+            self._take(fr)
+        self._check_children()
+        return len(frames_)
 
     def wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -127,6 +156,14 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
     driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
+    if opts.spin in ("plant", "both"):
+        plant.append("--spin")
+    if opts.spin in ("driver", "both"):
+        driver.append("--spin")
+    ncpu = os.cpu_count() or 1
+    if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
+        plant += ["--cpu", str(ncpu - 2)]
+        driver += ["--cpu", str(ncpu - 1)]
     return plant, driver
 
 
@@ -142,11 +179,12 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     stats_path = workdir / "plant_stats.json"
     children = Children(workdir)
     writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=True,
-                       decode_live=False)
+                       capture=True)
     aborted: str | None = None
     t_run = [0, 0]
     bus = None
     bf: BenchFrames | None = None
+    s: _Session | None = None
     try:
         bus = open_bus(opts.bus)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
@@ -159,10 +197,11 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
-        if opts.mode == "lockstep":
-            _stream_lockstep(s, bf, profile, opts, progress)
-        else:
-            _stream_realtime(s, bf, profile, progress)
+        with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
+            if opts.mode == "lockstep":
+                _stream_lockstep(s, bf, profile, opts, progress)
+            else:
+                _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
         s.send(bf.control("DISABLE"))
         s.wait(lambda: _driver_state(s) != "ENABLED", opts.reply_timeout_s, "DISABLED heartbeat after DISABLE")
@@ -178,6 +217,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if bus is not None:
             bus.close()
     timing = _timing(stats_path, writer, t_run)
+    if s is not None and s.cpu_pct is not None:
+        timing["bench_cpu_pct"] = s.cpu_pct
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
     writer.event(t_run[1], TIMING_EVENT, **timing)
@@ -235,6 +276,7 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     s.send(bf.setpoint(0))
     s.send(bf.control("ENABLE"))
     t0 = time.monotonic()
+    cpu0 = time.process_time()
     k = 1
     enabled_seen = False
     while k < n_sp:
@@ -246,7 +288,11 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
             if progress is not None and k % 20 == 0:
                 progress(k / n_sp)
             continue
-        s.pump(due - now)
+        # Sleep to the next setpoint, then record what queued up meanwhile (the socket buffer holds
+        # seconds of traffic): one wake-up per setpoint instead of one per frame leaves the CPUs
+        # to the plant and the driver, whose loop is the one that must be on time.
+        time.sleep(due - now)
+        s.drain()
         if not enabled_seen:
             state = _driver_state(s)
             enabled_seen = state == "ENABLED"
@@ -255,9 +301,16 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
                 raise RunError(f"driver did not enable (state {state}, fault {hb.fault_code if hb else '?'})")
         elif _driver_state(s) == "FAULT":
             raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
+    # The plant's clock may have slipped behind the wall clock (host stalls): hold the last setpoint
+    # until the plant has run the whole profile (at most half the duration longer).
     end = t0 + n_sp * period
-    while time.monotonic() < end:
-        s.pump(max(0.0, end - time.monotonic()))
+    give_up = end + 0.5 * profile.duration_s
+    while time.monotonic() < end or (s.ticks_since_start < profile.n_ticks and time.monotonic() < give_up):
+        time.sleep(period)
+        if time.monotonic() >= end:
+            s.send(bf.setpoint(n_sp - 1))
+        s.drain()
+    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
 def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOptions, progress) -> None:
