@@ -58,12 +58,19 @@ def _emit_report(report, path: Path | None, as_json: bool) -> int:
 @app.command()
 @handle_errors
 def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json: JsonOpt = False,
-        png: PngOpt = None) -> None:
+        png: PngOpt = None,
+        sweep: Annotated[list[str] | None, typer.Option("--sweep", help="KEY=V1,V2,... (repeatable; every combination, one vectorised batch, no recording)")] = None) -> None:
     """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
     from bench.profiles import load_profile
     from bench.sim.offline import default_output, simulate
 
     prof = load_profile(profile, set_ or ())
+    if sweep:
+        from bench.sim.sweep import run_sweep, sweep_rows, sweep_table
+
+        result = run_sweep(prof, sweep)
+        typer.echo(json.dumps(sweep_rows(result), indent=2) if as_json else sweep_table(result))
+        raise typer.Exit(EXIT_PASS if bool(result.passed.all()) else EXIT_FAIL)
     out = output or default_output(prof, "offline")
     raise typer.Exit(_emit_report(simulate(prof, out, png=png).report, out, as_json))
 
@@ -162,6 +169,27 @@ def recover(recording: Annotated[Path, typer.Argument(help="a cut-off MCAP recor
     res = do_recover(recording, output)
     state = "was cut off" if res.truncated else "was complete"
     typer.echo(f"{recording} {state}; kept {res.messages} messages on {res.channels} channels -> {res.output}")
+
+
+@app.command()
+@handle_errors
+def faults(profile: Annotated[str, typer.Option("--profile", help="profile each fault run uses")] = "step",
+           only: Annotated[list[str] | None, typer.Option("--only", help="run only this fault class (repeatable)")] = None,
+           repeat: Annotated[int, typer.Option(help="runs per fault class (times pooled for p50/max)")] = 1,
+           duration_s: Annotated[float, typer.Option(help="duration of each run, s")] = 1.0,
+           set_: SetOpt = None, as_json: JsonOpt = False) -> None:
+    """Fault matrix: every fault class against the realtime loop (one short `bench run` each), as a table.
+
+    Exit 0 when no row has a torque-limit violation or a bad frame used and every recording is intact.
+    """
+    import sys
+
+    from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
+
+    rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
+                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
+    typer.echo(rows_json(rows) if as_json else format_table(rows))
+    raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
 
 
 def _register_roles() -> None:

@@ -41,6 +41,8 @@ def emulate(
     stats_json: Annotated[Path | None, typer.Option(help="write the loop's timing figures here at exit")] = None,
     parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the plant's faults on its send path")] = None,
+    fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
 ) -> None:
     """Run the plant emulator: SEA physics, encoders and disturbances of PROFILE's rig, on the bus.
 
@@ -48,6 +50,7 @@ def emulate(
     on arrival (zero-order hold) and zero torque when commands stop.
     """
     from bench.errors import ConfigError
+    from bench.faults.runlog import wrap_child_bus, write_run_log
     from bench.procutil import NoGC, StopFlag, die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
     from bench.profiles import load_profile
     from bench.protocol import Codec
@@ -68,17 +71,21 @@ def emulate(
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
     plant = PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
-    with open_bus(cfg) as bus:
+    with open_bus(cfg) as raw_bus:
+        bus = wrap_child_bus(raw_bus, faults, node="plant", codec=codec, driver_node_id=driver_node_id)
         if verbose:
             echo_err(f"plant-emulator: {prof.name} ({prof.rig.kind}) {mode} on {cfg.describe()}")
-        if mode == "realtime":
-            max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
-            with NoGC():
-                stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin)
-        else:
-            stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
-                                 setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
-                                 spin=spin)
+        try:
+            if mode == "realtime":
+                max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
+                with NoGC():
+                    stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin)
+            else:
+                stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
+                                     setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
+                                     spin=spin)
+        finally:
+            write_run_log(bus, fault_log)
     figures = stats.as_dict()
     if stats_json is not None:
         stats_json.write_text(json.dumps(figures))

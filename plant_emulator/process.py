@@ -113,8 +113,9 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
             if measuring:
                 stats.ticks += 1
                 stats.late_cycles += late
-            continue
-        fr = bus.recv(0.0 if spin else t_tick - now)
+            # no `continue`: even when every tick is late (a slow host), take what arrived meanwhile
+            now, t_tick = clock() - t0, n * dt
+        fr = bus.recv(0.0 if spin else max(0.0, t_tick - now))
         if fr is None:
             continue
         if fr.arbitration_id != cmd_id:

@@ -41,6 +41,14 @@ def _bus(kind: str):
 BUSES = [pytest.param("host", id="host-local"), pytest.param("vcan", id="vcan0", marks=pytest.mark.vcan)]
 
 
+def _opts(bus_kind: str, **kw) -> RunOptions:
+    """Run options; inside the vcan VM (TCG, ~15x slower) children take far longer to start."""
+    if bus_kind == "vcan":
+        kw.setdefault("startup_timeout_s", 300.0)
+        kw.setdefault("reply_timeout_s", 30.0)
+    return RunOptions(bus=_bus(bus_kind), **kw)
+
+
 def loop_frames(path: Path) -> dict[str, list[bytes]]:
     """The control-loop frames of a recording, per message, in order (payload bytes)."""
     out: dict[str, list[bytes]] = {m: [] for m in LOOP_MESSAGES}
@@ -76,7 +84,7 @@ def test_lockstep_equals_offline(tmp_path, name, bus_kind):
     off = tmp_path / "offline.mcap"
     simulate(prof, off)
     out = tmp_path / "lockstep.mcap"
-    outcome = run_on_bus(prof, RunOptions(bus=_bus(bus_kind), output=out, mode="lockstep"))
+    outcome = run_on_bus(prof, _opts(bus_kind, output=out, mode="lockstep"))
     assert outcome.aborted is None
     _assert_same_run(off, out)
 
@@ -106,7 +114,7 @@ def test_realtime_run_records_timing(tmp_path, bus_kind):
     prof = load_profile("step", ["duration_s=0.3", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5",
                                  "timeouts.command_s=0.5"])
     out = tmp_path / "rt.mcap"
-    outcome = run_on_bus(prof, RunOptions(bus=_bus(bus_kind), output=out, mode="realtime"))
+    outcome = run_on_bus(prof, _opts(bus_kind, output=out, mode="realtime"))
     assert outcome.aborted is None
     for key in ("achieved_rate_hz", "late_cycle_pct", "latency_p50_us", "latency_p99_us", "frames_per_s",
                 "bus_load_classic_1m_pct", "bus_load_fd_1m_5m_pct"):
@@ -139,5 +147,38 @@ def test_child_killed_ends_run_with_finished_recording(tmp_path, victim):
     assert any(ev.get("kind") == "run_aborted" for _t, ev in rec.events)
     assert set(all_pids) == {"motor-driver", "plant-emulator"}
     for pid in all_pids.values():  # no orphans: both children are gone and reaped
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+@pytest.mark.slow
+def test_ctrl_c_disables_stops_children_and_finishes_the_recording(tmp_path):
+    """SIGINT to `bench run`: exit 3, a clear message, a finished recording, no child left behind."""
+    out = tmp_path / "int.mcap"
+    cmd = [sys.executable, "-m", "bench.cli", "run", "step", "--set", "duration_s=30", "--set", "timeouts.setpoint_s=0.5",
+           "--set", "timeouts.encoder_s=0.5", "--set", "timeouts.command_s=0.5", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    children: set[int] = set()
+    # wait until the run is streaming: the recording's capture topic grows once setpoints flow
+    import time
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        if kids.exists():
+            children |= {int(p) for p in kids.read_text().split()}
+        if len(children) >= 2 and out.exists() and out.stat().st_size > 200_000:
+            break
+        time.sleep(0.05)  # polling an external process's progress, not synchronising our own code
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 3
+    assert "interrupted" in stderr and "recording" in stderr and "Traceback" not in stderr
+    rec = read_recording(out)
+    assert any(ev.get("kind") == "run_aborted" for _t, ev in rec.events)
+    assert rec.topics.get("/can/DriverControl", 0) >= 2  # ENABLE, and the DISABLE of the shutdown
+    assert len(children) == 2
+    for pid in children:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)

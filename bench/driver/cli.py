@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -34,6 +35,8 @@ def drive(
     cpu: Annotated[int | None, typer.Option(help="pin the process to this CPU")] = None,
     parent_pid: Annotated[int | None, typer.Option(help="exit when this parent process dies")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log state changes to stderr")] = False,
+    faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the driver's faults on its send path")] = None,
+    fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
 ) -> None:
     """Run the motor driver: RES-CLF QP torque control on encoder frames and setpoints from the bus.
 
@@ -42,6 +45,7 @@ def drive(
     from bench.driver.core import DriverConfig, DriverCore
     from bench.driver.process import run_driver
     from bench.errors import ConfigError
+    from bench.faults.runlog import wrap_child_bus, write_run_log
     from bench.procutil import NoGC, StopFlag, die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
     from bench.protocol import Codec
     from bench.transport import open_bus
@@ -60,11 +64,15 @@ def drive(
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
     core = DriverCore(codec, DriverConfig(node_id=node_id, control_rate_hz=rate_hz))
-    with open_bus(cfg) as bus:
+    with open_bus(cfg) as raw_bus:
+        bus = wrap_child_bus(raw_bus, faults, node="driver", codec=codec, driver_node_id=node_id)
         if verbose:
             echo_err(f"motor-driver: node {node_id} on {cfg.describe()}")
-        with NoGC():
-            stats = run_driver(bus, core, lambda: bool(stop), spin=spin)
+        try:
+            with NoGC():
+                stats = run_driver(bus, core, lambda: bool(stop), spin=spin)
+        finally:
+            write_run_log(bus, fault_log)
     if verbose:
         echo_err(f"motor-driver: stopped; {stats.commands} commands, {core.rejected_frames} frames rejected")
 

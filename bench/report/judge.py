@@ -99,6 +99,7 @@ def recording_codec(rec: Recording) -> Codec:
 
 def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSeries:
     """Per-tick series of a recording."""
+    lockstep = rec.run.get("mode") in ("offline", "lockstep")
     return extract_series(
         rec,
         codec,
@@ -106,6 +107,7 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
         k_nm_per_rad=profile.controller.model.k_nm_per_rad,
         counts_per_rev=profile.rig.encoders.counts_per_rev,
         duration_s=profile.duration_s,
+        setpoint_period_ticks=profile.setpoint_decimation if lockstep else None,
     )
 
 

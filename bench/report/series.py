@@ -53,11 +53,15 @@ def _unwrap16(prev: int | None, seq: int) -> int:
 
 
 def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int,
-                   duration_s: float = math.inf) -> RunSeries:
+                   duration_s: float = math.inf, setpoint_period_ticks: int | None = None) -> RunSeries:
     """Walk the recorded frames and build the run's per-tick series.
 
     Time zero is the first encoder tick after the first valid setpoint (the profile's t = 0); samples
     from before it (setup) and from ``duration_s`` on (shutdown) are left out.
+
+    ``setpoint_period_ticks`` (offline and lockstep runs): setpoint k is in effect for ticks
+    [k*m, (k+1)*m), as the lockstep gate guarantees the driver saw it, whatever order two senders'
+    frames reached the recorder in. Without it (realtime) the recording's order decides.
     """
     dt = 1.0 / rate_hz
     tau_d = 0.0
@@ -71,6 +75,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     tele: list[tuple[float, float, float]] = []
     last_tick: int | None = None
     early: dict[int, tuple[float, bool, bool]] = {}
+    sp_values: list[float] = []
     bad_frames = 0
     rejected_by_node: dict[int, int] = {}
     setpoint_rx: dict[int, Any] = {}
@@ -95,6 +100,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
                 bad_frames += 1
                 continue
             tau_d = float(s["TauD"])
+            sp_values.append(tau_d)
             if not have_setpoint:
                 t0_ns = fr.log_time_ns
             have_setpoint = True
@@ -154,6 +160,14 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         active = np.zeros(t_s.shape, bool)
         sat = np.zeros(t_s.shape, bool)
     tr = np.asarray(truth, dtype=float).reshape(-1, 4)
+    if setpoint_period_ticks and ticks.size and sp_values:
+        sp = np.asarray(sp_values)
+        k = np.minimum(ticks // setpoint_period_ticks, sp.size - 1)
+        tau_d_arr = sp[k]
+        if tr.size:
+            kt = np.minimum(np.round(tr[:, 0] / dt - enc_ticks[0]).astype(np.int64) // setpoint_period_ticks,
+                            sp.size - 1)
+            tr[:, 2] = sp[np.maximum(kt, 0)]
     te = np.asarray(tele, dtype=float).reshape(-1, 4)
     t_first = enc_ticks[0] * dt if enc_ticks else 0.0
     keep = t_s < duration_s - 0.5 * dt

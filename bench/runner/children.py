@@ -40,6 +40,16 @@ class Child:
         tail = self.tail()
         return f"{self.name} (pid {self.proc.pid}) {how}" + (f": {tail}" if tail else "")
 
+    def describe_state(self) -> str:
+        """The process state from /proc (e.g. 'stopped (SIGSTOP)', 'running'), 'unknown' elsewhere."""
+        try:
+            stat = Path(f"/proc/{self.proc.pid}/stat").read_text()
+            code = stat[stat.rindex(")") + 2]
+        except (OSError, ValueError, IndexError):
+            return "unknown"
+        return {"T": "stopped (SIGSTOP)", "t": "stopped (traced)", "R": "running", "S": "sleeping",
+                "D": "in uninterruptible I/O", "Z": "zombie"}.get(code, code)
+
 
 @dataclass
 class Children:
@@ -52,11 +62,17 @@ class Children:
         """Start ``python -m ...args`` as child ``name``."""
         err = self.workdir / f"{name}.stderr"
         with err.open("wb") as fh:
+            # Own session: a terminal Ctrl-C reaches only the bench, which disables the driver before
+            # it stops the children (PR_SET_PDEATHSIG still ties them to the bench).
             proc = subprocess.Popen([sys.executable, *args, "--parent-pid", str(os.getpid())],
-                                    stdin=subprocess.DEVNULL, stdout=fh, stderr=fh)
+                                    stdin=subprocess.DEVNULL, stdout=fh, stderr=fh, start_new_session=True)
         child = Child(name, proc, err)
         self.items.append(child)
         return child
+
+    def get(self, name: str) -> Child | None:
+        """The child called ``name``, if started."""
+        return next((c for c in self.items if c.name == name), None)
 
     def dead(self) -> Child | None:
         """The first child that has exited, if any."""
@@ -70,6 +86,10 @@ class Children:
         for c in self.items:
             if c.proc.poll() is None:
                 c.proc.send_signal(signal.SIGTERM)
+                try:  # a frozen (SIGSTOPped) child only acts on SIGTERM once it runs again
+                    c.proc.send_signal(signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
         deadline = time.monotonic() + timeout_s
         for c in self.items:
             try:

@@ -8,6 +8,22 @@ lockstep: setpoint k as soon as the command for tick k*m - 1 is on the bus), the
 children. Every frame heard on the bus is recorded. Whatever happens (Ctrl-C, a child dying, a node
 going silent) the driver is disabled, the children are stopped and the recording is finished; the
 error then says what happened and where the recording is.
+
+Fault injection (a profile's ``faults:``, see :mod:`bench.faults`): the plant's and the driver's bus
+faults go to the children in a faults file (``--faults``; each wraps its bus in a FaultyBus armed by
+the run's first setpoint and writes ``--fault-log`` at exit); the bench's own wrap the bench's bus
+(armed by its first setpoint, or by its first ParamSet when a bench fault targets ParamSet, so that
+parameter faults can hit the configuration phase). Process faults (``stop_process`` /
+``kill_process`` of the plant or the driver) are executed here at ``t_start_s`` after the first
+setpoint (``target: bench`` is for an outer harness, e.g. ``bench faults``). In the MCAP
+(``/bench/events``): ``fault_injected`` (every injection of every node at its wall-clock time; the
+children's are merged after they stop), ``driver_state`` / ``plant_state`` (each change of a node's
+heartbeat state or fault code, with its RejectedFrames count), ``child_frozen``. Every frame the bench
+puts on the wire, injected ones included, is recorded as sent. A child that stops sending heartbeats
+for :data:`HEARTBEAT_SILENCE_S` while streaming (e.g. SIGSTOP) ends the run like a dead one. After an
+abort the bench keeps recording for :data:`LINGER_S` so the nodes' reactions are in the file. In
+realtime the captured frames are flushed to disk every :data:`FLUSH_PERIOD_S`, so a killed bench loses
+at most about that much of its recording (``bench recover``).
 """
 
 from __future__ import annotations
@@ -15,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,6 +41,8 @@ from typing import Any
 import yaml
 
 from bench.errors import ConfigError, RunError
+from bench.faults import FaultyBus, dump_faults_file, faults_for_node, process_faults, read_log
+from bench.faults.runlog import ARM_ON, injection_record
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
@@ -36,6 +55,13 @@ from bench.sim.offline import recording_metadata
 from bench.transport import Bus, BusConfig, open_bus
 
 LOCKSTEP_TIMEOUT_S = 10.0  # driver watchdogs in lockstep: wall-clock stalls must not change the run
+#: a child without a heartbeat this long while streaming is frozen (heartbeats every 20 ms; this
+#: host stalls processes up to ~20 ms)
+HEARTBEAT_SILENCE_S = 0.25
+#: after an abort, keep recording this long (the watchdog reactions of the nodes: 20-50 ms timeouts)
+LINGER_S = 0.15
+#: realtime: write the captured frames to the file at least this often (a killed bench loses less)
+FLUSH_PERIOD_S = 0.04
 
 
 @dataclass(frozen=True)
@@ -92,14 +118,25 @@ class _Session:
         self._ack_id = codec.frame_id("ParamAck", node_id)
         self._cmd_id = codec.frame_id("MotorCommand", node_id)
         self._next_child_check = 0.0
+        self._plant_node = codec.node_ids["PLANT"]
+        self._node_state: dict[int, tuple[str, str]] = {}
+        self._last_hb: dict[int, float] = {}
+        self.t_first_setpoint: float | None = None  # time.time() of the first setpoint sent
+        self.process_faults: _ProcessFaults | None = None
+        self.watch_silence = False  # set while streaming with children
+        self._next_flush = 0.0
+        self.flush_period_s: float | None = None
 
     def send(self, frame: tuple[int, bytes]) -> None:
         """Record what is queued, then send and record the frame: the recording's order is the
-        order in which the bench heard and acted (what was on the bus before each setpoint)."""
+        order in which the bench heard and acted (what was on the bus before each setpoint). The
+        bus is a :class:`_WireTap` (under the bench's FaultyBus, if any): it records what actually
+        went on the wire."""
         self.drain()
         self.bus.send(*frame)
-        self.writer.frame(time.time_ns(), *frame)
         if frame[0] == self._sp_id:
+            if self.t_first_setpoint is None:
+                self.t_first_setpoint = time.time()
             self._streaming = True
 
     def pump(self, timeout_s: float) -> None:
@@ -108,14 +145,43 @@ class _Session:
         self._check_children()
         if fr is not None:
             self._take(fr)
+        self._housekeeping()
 
-    def _check_children(self) -> None:
+    def _housekeeping(self) -> None:
+        """Process faults that are due; the time-bounded flush of the recording."""
+        if self.process_faults is not None and self.t_first_setpoint is not None:
+            self.process_faults.poll(time.time() - self.t_first_setpoint)
+        if self.flush_period_s is not None:
+            now = time.monotonic()
+            if now >= self._next_flush:
+                self._next_flush = now + self.flush_period_s
+                flush_recording(self.writer)
+
+    def _check_children(self, silence: bool = False) -> None:
         now = time.monotonic()
         if now >= self._next_child_check:
             self._next_child_check = now + 0.01
             dead = self.children.dead()
             if dead is not None:
                 raise RunError(dead.describe_exit())
+            if silence and self.watch_silence:
+                self._check_silence(now)
+
+    def _check_silence(self, now: float) -> None:
+        for node, name in ((self.node_id, "motor-driver"), (self._plant_node, "plant-emulator")):
+            last = self._last_hb.get(node)
+            if last is None or now - last <= HEARTBEAT_SILENCE_S:
+                continue
+            child = self.children.get(name)
+            if child is None:
+                continue
+            if child.proc.poll() is not None:
+                raise RunError(child.describe_exit())
+            state = child.describe_state()
+            self.writer.event(time.time_ns(), "child_frozen", child=name, pid=child.proc.pid,
+                              silent_s=round(now - last, 4), process_state=state)
+            raise RunError(f"{name} (pid {child.proc.pid}) is frozen: no heartbeat for {now - last:.2f} s "
+                           f"(process state: {state})")
 
     def _take(self, fr) -> None:
         fid, data = fr.arbitration_id, fr.data
@@ -128,17 +194,31 @@ class _Session:
                 self.commands += 1
         elif fid >> 4 == self._hb_class:
             if self.codec.check_e2e("Heartbeat", data):
-                self.heartbeats[fid & 0xF] = frames.parse_heartbeat(self.codec, data)
+                node = fid & 0xF
+                hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
+                self._last_hb[node] = time.monotonic()
+                key = (hb.state, hb.fault_code)
+                if self._node_state.get(node) != key:
+                    self._node_state[node] = key
+                    kind = ("driver_state" if node == self.node_id else
+                            "plant_state" if node == self._plant_node else "node_state")
+                    self.writer.event(int(fr.timestamp_s * 1e9), kind, node_id=node, state=hb.state,
+                                      fault=hb.fault_code, rejected_frames=hb.rejected_frames)
         elif fid == self._ack_id:
             f = frames.parse_param_ack(self.codec, data)
             self.acks[f.param_name or str(f.param_id)] = f.result
 
-    def drain(self) -> int:
+    def drain(self, check: bool = True) -> int:
         """Record every frame already queued, without sleeping; returns how many."""
+        service = getattr(self.bus, "service", None)
+        if service is not None:
+            service()
         frames_ = self.bus.drain()
         for fr in frames_:
             self._take(fr)
-        self._check_children()
+        if check:
+            self._check_children(silence=True)
+            self._housekeeping()
         return len(frames_)
 
     def wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -150,15 +230,153 @@ class _Session:
             self.pump(min(left, 0.05))
 
 
-def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path) -> tuple[list[str], list[str]]:
+class _WireTap:
+    """The bench's bus with every sent frame recorded as it goes on the wire (injected ones too)."""
+
+    def __init__(self, bus: Bus, writer: RunWriter) -> None:
+        self._bus, self._writer = bus, writer
+        self.recv, self.drain, self.close = bus.recv, bus.drain, bus.close
+
+    def send(self, arbitration_id: int, data: bytes) -> None:
+        self._bus.send(arbitration_id, data)
+        self._writer.frame(time.time_ns(), arbitration_id, data)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._bus, name)
+
+
+def flush_recording(writer: RunWriter) -> None:
+    """Put everything recorded so far into the file (captured frames, the open chunk, the stream)."""
+    writer.flush_capture()
+    flush = getattr(writer, "flush", None)
+    if callable(flush):
+        flush()
+        return
+    inner = getattr(writer, "_writer", None)  # the mcap Writer: finish the chunk, flush the stream
+    if inner is not None and hasattr(inner, "flush"):
+        inner.flush()
+
+
+def _ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
+def _injection_logger(writer: RunWriter, bus_ref: list[Any]):
+    def log(inj: Any) -> None:
+        t0 = bus_ref[0].t0 if bus_ref else None
+        rec = injection_record(inj, t0)
+        writer.event(_ns(rec["t_abs_s"]) if rec["t_abs_s"] is not None else time.time_ns(), "fault_injected", **rec)
+
+    return log
+
+
+def _wrap_bench_bus(tap: _WireTap, profile: Profile, codec: Codec, writer: RunWriter, opts: RunOptions) -> Any:
+    mine = faults_for_node(profile.faults, "bench")
+    if not mine:
+        return tap
+    arm = "ParamSet" if any(getattr(f, "message", None) == "ParamSet" for f in mine) else ARM_ON
+    ref: list[Any] = []
+    fb = FaultyBus(tap, mine, codec=codec, clock=time.time, log=_injection_logger(writer, ref), node="bench",
+                   arm_on=arm, driver_node_id=opts.driver_node_id)
+    ref.append(fb)
+    return fb
+
+
+class _ProcessFaults:
+    """stop_process / kill_process of the plant or the driver, at ``t_start_s`` after the first setpoint."""
+
+    _NAMES = {"plant": "plant-emulator", "driver": "motor-driver"}
+
+    def __init__(self, faults: tuple[Any, ...], children: Children, writer: RunWriter) -> None:
+        self.children, self.writer = children, writer
+        self.todo = sorted((f.t_start_s, i, f) for i, f in enumerate(faults) if f.target in self._NAMES)
+        self.resume: list[tuple[float, int, Any]] = []
+        self.stopped: set[int] = set()
+
+    def poll(self, now_s: float) -> None:
+        while self.todo and self.todo[0][0] <= now_s:
+            _t, i, f = self.todo.pop(0)
+            child = self.children.get(self._NAMES[f.target])
+            if child is None or child.proc.poll() is not None:
+                continue
+            pid = child.proc.pid
+            sig = signal.SIGSTOP if f.type == "stop_process" else signal.SIGKILL
+            t_abs = time.time()
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                continue
+            if sig == signal.SIGSTOP:
+                self.stopped.add(pid)
+                self.resume.append((f.t_start_s + f.duration_s, i, child))
+            self.writer.event(_ns(t_abs), "fault_injected", type=f.type, node="bench", target=f.target,
+                              pid=pid, signal=sig.name, fault=i, t_s=now_s, t_abs_s=t_abs,
+                              **({"duration_s": f.duration_s} if f.duration_s is not None else {}))
+        for item in list(self.resume):
+            if item[0] <= now_s:
+                self.resume.remove(item)
+                self._cont(item[2], now_s)
+
+    def _cont(self, child: Any, now_s: float | None) -> None:
+        pid = child.proc.pid
+        if pid not in self.stopped:
+            return
+        self.stopped.discard(pid)
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            return
+        self.writer.event(time.time_ns(), "fault_cleared", type="stop_process", target=child.name, pid=pid,
+                          signal="SIGCONT", t_s=now_s)
+
+    def release_all(self) -> None:
+        """SIGCONT every child still stopped (before the children are stopped)."""
+        for _t, _i, child in list(self.resume):
+            self._cont(child, None)
+        self.resume.clear()
+
+
+def _fault_files(profile: Profile, workdir: Path, codec: Codec) -> dict[str, tuple[Path, Path]]:
+    """Faults file and log path per child node that has bus faults."""
+    out = {}
+    for node in ("plant", "driver"):
+        mine = faults_for_node(profile.faults, node)
+        if mine:
+            ff, log = workdir / f"{node}.faults.json", workdir / f"{node}.faults.log"
+            dump_faults_file(mine, ff, codec)
+            out[node] = (ff, log)
+    return out
+
+
+def _merge_child_logs(writer: RunWriter, files: dict[str, tuple[Path, Path]]) -> None:
+    for node, (_ff, log) in files.items():
+        try:
+            entries = read_log(log)
+        except (OSError, ValueError) as exc:
+            writer.event(time.time_ns(), "fault_log_missing", node=node, reason=str(exc))
+            continue
+        for rec in entries:
+            t = rec.get("t_abs_s")
+            writer.event(_ns(t) if isinstance(t, (int, float)) else time.time_ns(), "fault_injected", **rec)
+
+
+def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
+                fault_files: dict[str, tuple[Path, Path]] | None = None) -> tuple[list[str], list[str]]:
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
     driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
-    if opts.spin in ("plant", "both"):
+    for node, args in (("plant", plant), ("driver", driver)):
+        if fault_files and node in fault_files:
+            ff, log = fault_files[node]
+            args += ["--faults", str(ff), "--fault-log", str(log)]
+    realtime = opts.mode == "realtime"  # lockstep waits on each other: polling would only steal CPU
+    if realtime and opts.spin in ("plant", "both"):
         plant.append("--spin")
-    if opts.spin in ("driver", "both"):
+    if realtime and opts.spin in ("driver", "both"):
         driver.append("--spin")
     ncpu = os.cpu_count() or 1
     if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
@@ -185,24 +403,35 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     bus = None
     bf: BenchFrames | None = None
     s: _Session | None = None
+    fault_files: dict[str, tuple[Path, Path]] = {}
+    pfaults: _ProcessFaults | None = None
     try:
-        bus = open_bus(opts.bus)
+        raw_bus = open_bus(opts.bus)
+        bus = _wrap_bench_bus(_WireTap(raw_bus, writer), profile, codec, writer, opts)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
+        if opts.mode == "realtime":
+            s.flush_period_s = FLUSH_PERIOD_S
         if not opts.attach:
-            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path)
+            fault_files = _fault_files(profile, workdir, codec)
+            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
             children.start("motor-driver", driver_args)
             children.start("plant-emulator", plant_args)
+            pf = process_faults(profile.faults)
+            if pf:
+                pfaults = s.process_faults = _ProcessFaults(pf, children, writer)
         _startup(s, opts, codec)
         bf = BenchFrames(codec, profile, opts.driver_node_id)
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
+        s.watch_silence = not opts.attach
         with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
             if opts.mode == "lockstep":
                 _stream_lockstep(s, bf, profile, opts, progress)
             else:
                 _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
+        s.watch_silence = False
         s.send(bf.control("DISABLE"))
         s.wait(lambda: _driver_state(s) != "ENABLED", opts.reply_timeout_s, "DISABLED heartbeat after DISABLE")
     except KeyboardInterrupt:
@@ -211,11 +440,18 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         aborted = str(exc)
     finally:
         t_run[1] = t_run[1] or time.time_ns()
+        if s is not None:
+            s.watch_silence = False
         if bus is not None and bf is not None:
             _shutdown(bus, bf, writer)
+        if aborted and s is not None:
+            _linger(s, LINGER_S)
+        if pfaults is not None:
+            pfaults.release_all()
         children.stop()
         if bus is not None:
             bus.close()
+    _merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
@@ -339,14 +575,25 @@ def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOp
             raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
 
 
-def _shutdown(bus: Bus, bf: BenchFrames, writer: RunWriter) -> None:
-    """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway)."""
+def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter) -> None:
+    """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway).
+    ``bus`` records what it sends (:class:`_WireTap`, under the bench's FaultyBus if any)."""
     try:
         frame = bf.control("DISABLE")
         bus.send(*frame)
-        writer.frame(time.time_ns(), *frame)
         writer.event(time.time_ns(), "shutdown_disable_sent")
     except Exception:  # noqa: BLE001 - the bus may be gone; the driver's setpoint watchdog still stops it
+        pass
+
+
+def _linger(s: _Session, duration_s: float) -> None:
+    """After an abort: keep recording what the nodes say (their watchdog reactions) for a moment."""
+    end = time.monotonic() + duration_s
+    try:
+        while time.monotonic() < end:
+            time.sleep(0.005)
+            s.drain(check=False)
+    except Exception:  # noqa: BLE001 - best effort: the bus may be gone
         pass
 
 

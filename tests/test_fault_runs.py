@@ -1,0 +1,225 @@
+"""Required reactions under injected faults (issue 4 §2), with the real processes over the host-local
+bus in realtime. Assertions are on the recording (frames, heartbeats, events), never on this noisy
+host's timing beyond the configured watchdog timeouts plus generous slack."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bench.faults import parse_faults
+from bench.faults.matrix import SCENARIOS, _judge, _run_bench_kill, _profile_yaml
+from bench.profiles import load_profile
+from bench.protocol import Codec, frames
+from bench.recording import read_recording
+from bench.runner.run import RunOptions, run_on_bus
+from bench.transport import host_local_channel, open_bus, resolve_bus_config
+
+pytestmark = pytest.mark.slow
+
+CODEC = Codec.load()
+DRV = 1
+PLANT = CODEC.node_ids["PLANT"]
+SLACK_S = 0.1  # generous: this 2-vCPU host stalls processes for 1-8 ms (seen: > 20 ms)
+
+
+def _run(tmp_path, faults, duration="1.0", name="run"):
+    prof = load_profile("step", [f"duration_s={duration}"])
+    prof = dataclasses.replace(prof, faults=parse_faults(None, "faults", faults))
+    out = tmp_path / f"{name}.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime"))
+    return prof, outcome, read_recording(out)
+
+
+def _decoded(rec):
+    """(t_s, name, node_id, parsed) for every frame that passes its E2E check."""
+    out = []
+    for f in rec.frames:
+        try:
+            name, node = CODEC.identify(f.arbitration_id)
+        except Exception:  # noqa: BLE001
+            continue
+        if CODEC.messages[name].protected and (len(f.data) != 8 or not CODEC.check_e2e(name, f.data)):
+            continue
+        if name == "MotorCommand":
+            out.append((f.log_time_ns / 1e9, name, node, frames.parse_motor_command(CODEC, f.data)))
+        elif name == "Heartbeat":
+            out.append((f.log_time_ns / 1e9, name, f.arbitration_id & 0xF, frames.parse_heartbeat(CODEC, f.data)))
+    return sorted(out, key=lambda x: x[0])
+
+
+def _injections(rec):
+    return sorted((t / 1e9, ev) for t, ev in rec.events if ev.get("kind") == "fault_injected")
+
+
+def _check_torque(rec, tau_max):
+    cmds = [p for _t, n, _node, p in _decoded(rec) if n == "MotorCommand"]
+    assert cmds
+    assert max(abs(c.tau_m_nm) for c in cmds) <= tau_max + 0.0005
+
+
+def _first_after(dec, t_f, pred):
+    return next((t for t, n, node, p in dec if t >= t_f and pred(n, node, p)), None)
+
+
+def test_setpoint_loss_zero_torque_and_fault(tmp_path):
+    prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "bench", "message": "TorqueSetpoint",
+                                          "t_start_s": 0.3}])
+    assert outcome.aborted is not None and "SETPOINT_TIMEOUT" in outcome.aborted
+    inj = _injections(rec)
+    assert inj and all(ev["type"] == "drop" and ev["node"] == "bench" for _t, ev in inj)
+    t_f = inj[0][0]
+    dec = _decoded(rec)
+    t_zero = _first_after(dec, t_f, lambda n, node, p: n == "MotorCommand" and not p.enabled and p.tau_m_nm == 0)
+    t_fault = _first_after(dec, t_f, lambda n, node, p: n == "Heartbeat" and node == DRV and p.state == "FAULT"
+                           and p.fault_code == "SETPOINT_TIMEOUT")
+    assert t_zero is not None and t_fault is not None
+    assert t_zero - t_f <= prof.timeouts.setpoint_s + SLACK_S
+    assert t_fault - t_f <= prof.timeouts.setpoint_s + SLACK_S + 0.02  # + one heartbeat period
+    assert any(ev.get("kind") == "driver_state" and ev.get("fault") == "SETPOINT_TIMEOUT" for _t, ev in rec.events)
+    _check_torque(rec, prof.controller.tau_max)
+
+
+def test_encoder_loss_faults_and_latches(tmp_path):
+    """Encoder frames stop for 50 ms, then a valid stream resumes: the FAULT stays latched."""
+    prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "plant", "message": "EncoderFeedback",
+                                          "t_start_s": 0.3, "t_end_s": 0.35}])
+    assert outcome.aborted is not None and "ENCODER_TIMEOUT" in outcome.aborted
+    dec = _decoded(rec)
+    t_f = _injections(rec)[0][0]
+    t_fault = _first_after(dec, t_f, lambda n, node, p: n == "Heartbeat" and node == DRV and p.state == "FAULT")
+    assert t_fault is not None and t_fault - t_f <= prof.timeouts.encoder_s + SLACK_S + 0.02
+    assert next(p for t, n, node, p in dec if t >= t_fault and n == "Heartbeat" and node == DRV).fault_code \
+        == "ENCODER_TIMEOUT"
+    # the valid encoder stream came back (the driver answers it with zero torque), the fault stayed
+    t_last_inj = _injections(rec)[-1][0]
+    later = [(t, p) for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t > t_last_inj + 0.03]
+    resumed = [t for t, n, node, p in dec if n == "MotorCommand" and t > t_last_inj + 0.01]
+    assert resumed, "no valid encoder frames (answered by commands) after the loss window"
+    assert later and all(p.state == "FAULT" and p.fault_code == "ENCODER_TIMEOUT" for _t, p in later)
+    assert all(not p.enabled and p.tau_m_nm == 0 for t, n, node, p in dec if n == "MotorCommand" and t >= t_fault)
+    _check_torque(rec, prof.controller.tau_max)
+
+
+def test_invalid_encoder_frames_fault(tmp_path):
+    prof, outcome, rec = _run(tmp_path, [{"type": "corrupt", "how": "bad_crc", "node": "plant",
+                                          "message": "EncoderFeedback", "t_start_s": 0.3}])
+    assert outcome.aborted is not None and "ENCODER_TIMEOUT" in outcome.aborted
+    dec = _decoded(rec)
+    t_f = _injections(rec)[0][0]
+    hbs = [p for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t >= t_f]
+    assert any(p.fault_code == "ENCODER_TIMEOUT" for p in hbs)
+    # every corrupted frame was counted: the driver's RejectedFrames grew by at least the injected count
+    before = [p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t < t_f]
+    n_inj = sum(1 for _t, ev in _injections(rec) if ev["type"] == "corrupt")
+    assert max(p.rejected_frames for p in hbs) - (before[-1] if before else 0) >= n_inj > 0
+    _check_torque(rec, prof.controller.tau_max)
+
+
+def test_motor_command_loss_plant_zero_torque(tmp_path):
+    prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "driver", "message": "MotorCommand",
+                                          "t_start_s": 0.3}])
+    dec = _decoded(rec)
+    inj = _injections(rec)
+    assert inj and all(ev["node"] == "driver" for _t, ev in inj)  # merged from the driver's fault log
+    t_f = inj[0][0]
+    t_zero = _first_after(dec, t_f, lambda n, node, p: n == "Heartbeat" and node == PLANT
+                          and p.fault_code == "COMMAND_TIMEOUT")
+    assert t_zero is not None and t_zero - t_f <= prof.timeouts.command_s + SLACK_S + 0.02
+    assert any(ev.get("kind") == "plant_state" and ev.get("fault") == "COMMAND_TIMEOUT" for _t, ev in rec.events)
+    if outcome.aborted is None:
+        assert outcome.timing.get("command_timeouts", 0) >= 1
+
+
+@pytest.mark.parametrize("fault", [
+    {"type": "corrupt", "how": "bad_crc", "every_n": 10},
+    {"type": "corrupt", "how": "stale_counter", "every_n": 10},
+    {"type": "duplicate", "every_n": 10},
+], ids=["bad_crc", "stale_counter", "duplicate"])
+def test_bad_setpoints_counted_never_fault(tmp_path, fault):
+    prof, outcome, rec = _run(tmp_path, [{**fault, "node": "bench", "message": "TorqueSetpoint",
+                                          "t_start_s": 0.3, "t_end_s": 0.8}])
+    assert outcome.aborted is None, outcome.aborted
+    inj = _injections(rec)
+    n_inj = sum(int((ev.get("detail") or {}).get("copies", 1)) for _t, ev in inj)
+    assert n_inj >= 30
+    dec = _decoded(rec)
+    t_f = inj[0][0]
+    before = [p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t < t_f]
+    after = max(p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV)
+    assert after - (before[-1] if before else 0) >= n_inj
+    assert outcome.report.metrics["rejected_frames"] >= n_inj
+    _check_torque(rec, prof.controller.tau_max)
+
+
+def test_frozen_driver_ends_run(tmp_path):
+    prof, outcome, rec = _run(tmp_path, [{"type": "stop_process", "target": "driver", "t_start_s": 0.3,
+                                          "duration_s": 1.0}])
+    assert outcome.aborted is not None
+    assert "motor-driver" in outcome.aborted and "frozen" in outcome.aborted
+    kinds = [ev.get("kind") for _t, ev in rec.events]
+    assert "run_aborted" in kinds and "child_frozen" in kinds
+    assert any(ev.get("type") == "stop_process" for _t, ev in _injections(rec))
+    dec = _decoded(rec)
+    t_f = _injections(rec)[0][0]
+    # the plant's own watchdog took the torque away from the frozen driver
+    assert _first_after(dec, t_f, lambda n, node, p: n == "Heartbeat" and node == PLANT
+                        and p.fault_code == "COMMAND_TIMEOUT") is not None
+    assert rec.metrics is not None  # finished and judged
+
+
+def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
+    sc = next(s for s in SCENARIOS if s.name == "sigkill_bench")
+    yp = tmp_path / "p.yaml"
+    prof = _profile_yaml("step", ["duration_s=1.5"], (), yp)
+    rr = _run_bench_kill(sc, yp, tmp_path / "killed.mcap", prof)
+    assert rr.kill_t is not None, rr.stderr
+    assert rr.rc == -signal.SIGKILL
+    assert rr.orphans == 0
+    assert rr.recovered is not None, rr.recover_error
+    j = _judge(sc, rr, prof)
+    assert j.intact and j.extra["recording_loss_s"] <= 0.1
+    assert j.t_safe is not None and j.t_safe <= prof.timeouts.setpoint_s + SLACK_S
+    assert j.violations == 0 and j.used == 0
+    # the bench run recovered: valid, indexed, judged again from the recording alone
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(rr.recovered), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode in (0, 1), p.stderr
+
+
+def test_clear_fault_refused_while_cause_present(tmp_path):
+    """Bus-level: a real motor-driver process, ENABLE, no setpoints: FAULT; CLEAR_FAULT is refused."""
+    ch, port = host_local_channel()
+    cfg = resolve_bus_config(None, ch, None, None, None, port)
+    proc = subprocess.Popen([sys.executable, "-m", "bench.driver", *cfg.cli_args(), "--parent-pid",
+                             str(os.getpid())], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        with open_bus(cfg) as bus:
+            def heartbeat(pred, timeout=10.0):
+                end = time.monotonic() + timeout
+                while time.monotonic() < end:
+                    fr = bus.recv(0.05)
+                    if fr is not None and fr.arbitration_id == CODEC.frame_id("Heartbeat", DRV) \
+                            and CODEC.check_e2e("Heartbeat", fr.data):
+                        hb = frames.parse_heartbeat(CODEC, fr.data)
+                        if pred(hb):
+                            return hb
+                return None
+
+            assert heartbeat(lambda hb: True, 20.0) is not None
+            bus.send(*frames.driver_control(CODEC, "ENABLE", 0, node_id=DRV))
+            hb = heartbeat(lambda hb: hb.state == "FAULT")
+            assert hb is not None and hb.fault_code == "SETPOINT_TIMEOUT"
+            bus.send(*frames.driver_control(CODEC, "CLEAR_FAULT", 1, node_id=DRV))
+            time.sleep(0.1)
+            hb = heartbeat(lambda hb: True)
+            assert hb is not None and hb.state == "FAULT" and hb.fault_code == "SETPOINT_TIMEOUT"
+    finally:
+        proc.terminate()
+        proc.wait(10)
