@@ -15,11 +15,12 @@ from bench.protocol import AliveCounter, Codec, frames
 #: ParamSet order used to configure a driver from a profile (each answered by a ParamAck).
 PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWARD", "RATE_CUTOFF",
                "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION",
-               "Q11", "Q22", "Q12")  # Q12 last: every intermediate Q stays positive definite
+               "Q11", "Q22", "Q12",  # Q12 last: every intermediate Q stays positive definite
+               "LOCKSTEP_PERIOD")
 
 
 def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
-                  setpoint_timeout_s: float | None = None) -> dict[str, float]:
+                  setpoint_timeout_s: float | None = None, lockstep: bool = True) -> dict[str, float]:
     """The driver parameters a profile asks for, by ParamSet name (SI values)."""
     c = profile.controller
     cutoff = c.rate_cutoff_hz if math.isfinite(c.rate_cutoff_hz) else 3.0e38
@@ -39,6 +40,8 @@ def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
         "Q11": float(q[0][0]),
         "Q12": float(q[0][1]),
         "Q22": float(q[1][1]),
+        # offline and lockstep: tick n waits for setpoint n // m (deterministic); realtime: never waits
+        "LOCKSTEP_PERIOD": float(profile.setpoint_decimation if lockstep else 0),
     }
 
 
@@ -58,10 +61,11 @@ class BenchFrames:
         self.dt_s = self.profile.controller.dt_s
         self._signal = self.profile.setpoint.signal
 
-    def params(self, *, encoder_timeout_s: float | None = None,
-               setpoint_timeout_s: float | None = None) -> list[tuple[str, tuple[int, bytes]]]:
+    def params(self, *, encoder_timeout_s: float | None = None, setpoint_timeout_s: float | None = None,
+               lockstep: bool = True) -> list[tuple[str, tuple[int, bytes]]]:
         """One ParamSet frame per driver parameter (timeouts may be overridden), with its name."""
-        vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s, setpoint_timeout_s=setpoint_timeout_s)
+        vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s, setpoint_timeout_s=setpoint_timeout_s,
+                             lockstep=lockstep)
         return [(name, frames.param_set(self.codec, name, vals[name], self._par.next(), node_id=self.driver_node_id))
                 for name in PARAM_ORDER]
 

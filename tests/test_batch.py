@@ -23,7 +23,7 @@ SWEEP = [
     {"controller.model.k_nm_per_rad": 270, "rig.encoders.seed": 3,
      "rig.encoders.motor_noise_counts": 2.0, "rig.encoders.joint_noise_counts": 1.5},
     {"controller.transport_delay_ticks": 2, "rig.J_kgm2": 0.03, "controller.rate_cutoff_hz": math.inf,
-     "controller.tau_max": 4.0},
+     "controller.tau_max": 6.0},
 ]
 EXTRA = {  # per-profile additions: per-run disturbances and link parameters on the weighted link
     "weighted_sine": [{"disturbances[0].seed": 7, "rig.link_mass_kg": 3.0, "rig.initial_spring_torque_nm": 0.5}],
@@ -98,7 +98,7 @@ def test_sweep_actually_differs():
     assert tm.shape == (len(SWEEP), base.n_ticks)
     assert len({row.tobytes() for row in tm}) == len(SWEEP)
     assert len(set(res.metric("rms_error_nm"))) == len(SWEEP)
-    assert res.array("saturated")[4].any()  # tau_max 4 N m on a 5 N m step saturates
+    assert res.array("saturated")[4].any()  # tau_max 6 N m on a 5 N m step saturates (the QP asks ~30 N m)
 
 
 def test_chunking_and_keep_series_do_not_change_results():

@@ -66,7 +66,13 @@ def _assert_same_run(offline: Path, bus_run: Path) -> None:
     a, b = loop_frames(offline), loop_frames(bus_run)
     for name in LOOP_MESSAGES:
         assert len(a[name]) > 0, name
-        assert a[name] == b[name], f"{name}: lockstep frames differ from offline"
+        if a[name] != b[name]:
+            i = next((i for i, (x, y) in enumerate(zip(a[name], b[name])) if x != y), min(len(a[name]), len(b[name])))
+            fid = CODEC.frame_id(name)
+            show = [(CODEC.decode(fid, x).signals if x is not None else None) for x in
+                    (a[name][i] if i < len(a[name]) else None, b[name][i] if i < len(b[name]) else None)]
+            raise AssertionError(f"{name}: lockstep frames differ from offline at #{i} of {len(a[name])}/"
+                                 f"{len(b[name])}: offline {show[0]} lockstep {show[1]}")
     ma = judge_recording(offline).metrics
     mb = judge_recording(bus_run).metrics
     for key, val in ma.items():

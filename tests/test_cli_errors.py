@@ -121,11 +121,6 @@ def test_bad_bus_options(in_tmp, args, needle):
     assert_invalid(invoke(["run", "step", *args, "-o", in_tmp / "x.mcap"]), needle)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: bench/cli.py run (line ~92) and RunOptions.__post_init__ "
-                   "(bench/runner/run.py line ~85) do not validate --node-id: 99 gets past the CLI, the run prints "
-                   "its banner, opens the recording and fails inside run_on_bus with 'TorqueSetpoint: node id must "
-                   "be an int in 0..15' (not naming --node-id) and leaves an unfinished MCAP behind; fix: refuse a "
-                   "node id outside 1..13 in RunOptions.__post_init__ with ConfigError(field='--node-id')")
 @pytest.mark.parametrize("node_id", ["99", "-1"])
 def test_bad_node_id(in_tmp, node_id):
     res = invoke(["run", "step", "--mode", "lockstep", "--node-id", node_id, "-o", in_tmp / "x.mcap"])
@@ -162,10 +157,6 @@ def test_report_mcap_that_is_not_a_bench_recording(tmp_path):
     assert_invalid(invoke(["report", path]), str(path), "not a bench recording")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: bench/report/judge.py recording_profile/recording_codec (lines ~89, ~97) "
-                   "call blob.decode() unguarded: a recording whose DBC attachment is not UTF-8 makes `bench report` "
-                   "die with a UnicodeDecodeError traceback (exit 1, which also means 'limit failed'); fix: decode "
-                   "with errors reported as RecordingError naming the recording and the attachment")
 def test_report_recording_with_binary_attachment(tmp_path):
     from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT
 
@@ -199,14 +190,13 @@ _RECOVER_BUG = ("BUG: bench/recording/recover.py line 61 catches (McapError, Val
 
 
 @pytest.mark.parametrize("content", [b"", b"this is not an MCAP file\n" * 20, pytest.param(
-    b"\x89MCAP0\r\n" + b"\x00" * 3, marks=pytest.mark.xfail(strict=True, reason=_RECOVER_BUG), id="magic-then-3-bytes")])
+    b"\x89MCAP0\r\n" + b"\x00" * 3, id="magic-then-3-bytes")])
 def test_recover_non_mcap_file(tmp_path, content):
     path = tmp_path / "not.mcap"
     path.write_bytes(content)
     assert_invalid(invoke(["recover", path, "-o", tmp_path / "out.mcap"]), str(path))
 
 
-@pytest.mark.xfail(strict=True, reason=_RECOVER_BUG)
 def test_recover_recording_cut_at_any_offset_exits_cleanly(tmp_path):
     """A bench killed mid-write cuts its recording anywhere: `bench recover` rebuilds it (exit 0, a readable
     file) or refuses in one line (exit 2), never a traceback."""

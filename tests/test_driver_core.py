@@ -210,11 +210,11 @@ def test_tau_m_never_exceeds_tau_max(tau_max, eps_inv, J, bb, k, ff, steps):
         b.c_enc += 1
         cmd = command_of(b.d.on_frame(fid, data, t))
         assert math.isfinite(cmd.tau_m_nm)
-        assert abs(cmd.tau_m_nm) <= limit + 0.0005  # TauM resolution 1e-3
+        assert abs(cmd.tau_m_nm) <= limit + 1e-9  # never above the limit, even after the 1e-3 rounding
         if b.d.state != ENABLED:
             assert cmd.tau_m_nm == 0.0 and not cmd.enabled
-        if cmd.saturated:
-            assert abs(cmd.tau_m_nm) == pytest.approx(limit, abs=0.0006)
+        if cmd.saturated:  # at the limit: the largest 1 mN m step that does not exceed it
+            assert limit - 0.001 - 1e-9 <= abs(cmd.tau_m_nm) <= limit + 1e-9
 
 
 # ------------------------------------------------------------------ ParamSet / ParamAck
@@ -284,7 +284,7 @@ def test_param_rate_cutoff_infinity_is_answered():
     assert b.d.cfg.rate_cutoff_hz == 1000.0
 
 
-@pytest.mark.parametrize("pid", [0, 16, 200, 255])
+@pytest.mark.parametrize("pid", [0, 17, 200, 255])
 def test_param_unknown_id(pid):
     b = Bench()
     before = b.d.cfg
@@ -343,7 +343,7 @@ def test_qp_rebuilt_after_param_change(name, value, field):
 def test_tau_max_param_limits_the_command():
     b = Bench()
     b.param(0.0, "TAU_MAX", 1.0)
-    b.sp(0.0, 20.0)
+    b.sp(0.0, 0.9)  # within tau_max (larger setpoints are refused), but the QP asks far more than 1 N m
     b.enc(0.0)
     b.ctl(0.0, "ENABLE")
     cmd = command_of(b.enc(DT))
@@ -620,3 +620,47 @@ def test_telemetry_every_decimation_ticks(decimation):
             with_tel.append(n + 1)
     assert with_tel == [k * dec for k in range(1, len(with_tel) + 1)]
     assert len(with_tel) == (4 * dec + 1) // dec
+
+
+def test_setpoint_beyond_tau_max_is_refused_and_counted():
+    """An intact setpoint asking for more than tau_max is never used; only those -> SETPOINT_INVALID."""
+    b = Bench()
+    b.sp(0.0, 2.0)
+    b.enc(0.0)
+    b.ctl(0.0, "ENABLE")
+    before = b.d.rejected_frames
+    t = DT
+    while t < 0.02:  # 20 ms of setpoints at 31 N m (> the default 30 N m limit), 1 kHz
+        if round(t / DT) % 5 == 0:
+            b.sp(t, 31.0)
+        cmd = command_of(b.enc(t, theta=2.0 / 300.0))
+        assert abs(cmd.tau_m_nm) <= 30.0
+        t += DT
+    assert b.d.invalid_setpoints >= 15
+    assert b.d.rejected_frames - before >= 15
+    assert (b.d.state, b.d.fault_code) == ("FAULT", "SETPOINT_INVALID")
+    assert b.d._tau_d[0] == pytest.approx(2.0, abs=1e-3)  # the last valid setpoint, never 31 N m
+
+
+def test_lockstep_period_answers_a_tick_only_after_its_setpoint():
+    """LOCKSTEP_PERIOD m: encoder tick n waits for setpoint n // m, whichever order they arrive in."""
+    def run(setpoint_first: bool) -> list:
+        b = Bench()
+        b.param(0.0, "LOCKSTEP_PERIOD", 2.0)
+        b.ctl(0.0, "ENABLE")
+        cmds = []
+        for n in range(6):
+            t = n * DT
+            if n % 2 == 0 and setpoint_first:
+                b.sp(t, 1.0 + n)
+            out = b.enc(t, theta=0.001 * n)
+            if n % 2 == 0 and not setpoint_first:
+                assert out == []  # held: its setpoint has not come yet
+                out = b.sp(t, 1.0 + n)
+            cmds.append(command_of(out))
+        return [(c.tau_m_nm, c.echo_seq) for c in cmds]
+
+    in_order, swapped = run(True), run(False)
+    assert in_order == swapped
+    assert [seq for _tau, seq in in_order] == list(range(6))
+    assert len({tau for tau, _seq in in_order}) > 1

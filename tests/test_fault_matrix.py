@@ -34,12 +34,16 @@ def test_unknown_class_is_exit_2():
 @pytest.mark.slow
 def test_matrix_subset_json():
     only = ["drop_setpoint", "corrupt_setpoint_bad_crc", "duplicate_setpoint"]
-    cmd = [sys.executable, "-m", "bench.cli", "faults", "--json"]
+    # looser encoder/command watchdogs: the setpoint watchdog is under test, and a loaded host must not
+    # trip the others first
+    cmd = [sys.executable, "-m", "bench.cli", "faults", "--json", "--set", "timeouts.encoder_s=0.1",
+           "--set", "timeouts.command_s=0.1"]
     for n in only:
         cmd += ["--only", n]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     rows = json.loads(p.stdout)
-    assert [r["fault"] for r in rows] == only
+    assert sorted(r["fault"] for r in rows) == sorted(only)
+    rows = sorted(rows, key=lambda r: only.index(r["fault"]))
     for r in rows:
         for k in KEYS:
             assert k in r, k

@@ -153,7 +153,6 @@ def _good_heartbeat(ctr: int):
     return frames.heartbeat(CODEC, NODE, "DISABLED", "NONE", ctr)
 
 
-@pytest.mark.xfail(strict=True, reason=_RUN_TAKE_BUG)
 @pytest.mark.parametrize("make_hb, extra, expect", [
     pytest.param(_bad_state_heartbeat, [], "heartbeat", id="heartbeat-state-outside-value-table"),
     pytest.param(_good_heartbeat, [(CODEC.frame_id("ParamAck", NODE), b"\x01\x02")], "ParamAck",
@@ -227,10 +226,6 @@ def _recording_with_attachments(path: Path, dbc: bytes) -> None:
     w.close()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: bench/report/judge.py recording_codec (line ~97) calls "
-                   "Codec.from_string(blob.decode()) without source=, so the error says '<dbc text>' instead "
-                   "of naming the recording; fix: Codec.from_string(blob.decode(), "
-                   "source=f'{rec.path}:{DBC_ATTACHMENT}')")
 def test_recording_with_broken_dbc_is_refused_naming_the_recording(tmp_path):
     path = tmp_path / "broken_dbc.mcap"
     _recording_with_attachments(path, b"this is not a DBC")
@@ -239,9 +234,6 @@ def test_recording_with_broken_dbc_is_refused_naming_the_recording(tmp_path):
     assert str(path) in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: bench/report/judge.py recording_codec/recording_profile (lines ~89, ~97) "
-                   "call blob.decode() unguarded: a non-UTF-8 DBC attachment raises UnicodeDecodeError (a traceback "
-                   "in `bench report`) instead of a RecordingError/ProtocolError")
 def test_recording_with_non_utf8_dbc_is_refused_with_a_bench_error(tmp_path):
     path = tmp_path / "binary_dbc.mcap"
     _recording_with_attachments(path, b"\xff\xfe\x00garbage")

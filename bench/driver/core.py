@@ -11,7 +11,8 @@ sees a live driver) and keeps its rate estimator running.
 
 Watchdogs are fed only by frames that pass the AUTOSAR E2E check (CRC, alive counter) and, for
 encoder frames, a strictly advancing tick sequence:
-- setpoint: ENABLED and no valid setpoint for ``setpoint_timeout_s`` -> FAULT SETPOINT_TIMEOUT;
+- setpoint: ENABLED and no valid setpoint for ``setpoint_timeout_s`` -> FAULT SETPOINT_TIMEOUT
+  (SETPOINT_INVALID when intact setpoints kept coming but asked for |tau_d| > tau_max);
 - encoder: ENABLED and no valid encoder frame for ``encoder_timeout_s`` -> FAULT ENCODER_TIMEOUT
   (checked on every frame and in :meth:`poll`).
 Parameters change only while DISABLED and only in range; every ParamSet gets a ParamAck.
@@ -53,6 +54,8 @@ class DriverConfig:
     control_rate_hz: float = 5000.0
     heartbeat_period_s: float = 0.02
     Q: tuple[float, float, float] = (1.0, 0.0, 1.0)  # CLF weight (Q11, Q12, Q22); identity: eq. (45)
+    #: lockstep: ticks per setpoint; tick n is answered only once setpoint n // m has arrived (0: off)
+    lockstep_period_ticks: int = 0
 
 
 IDENTITY_Q = (1.0, 0.0, 1.0)
@@ -76,6 +79,7 @@ PARAMS: dict[str, tuple[str, float, float, type]] = {
     "COUNTS_PER_REV": ("counts_per_rev", 256, 2**18, int),
     "E2E_MAX_DELTA": ("e2e_max_delta", 1, 15, int),
     "TELEMETRY_DECIMATION": ("telemetry_decimation", 1, 100000, int),
+    "LOCKSTEP_PERIOD": ("lockstep_period_ticks", 0, 100000, int),
     "Q11": ("Q", 1e-6, 1e6, float),
     "Q12": ("Q", -1e6, 1e6, float),
     "Q22": ("Q", 1e-6, 1e6, float),
@@ -126,6 +130,11 @@ class DriverCore:
         self.late_cycles = 0
         self.decode_errors = 0
         self.bad_sequence = 0
+        self.invalid_setpoints = 0
+        self._ticks = 0  # encoder ticks since start (unwrapped Seq)
+        self._valid_setpoints = 0
+        self._held: tuple[Any, int, int, float] | None = None  # lockstep: encoder frame waiting for its setpoint
+        self._last_invalid_setpoint_s: float | None = None
         self._hb_counter = AliveCounter()
         self._cmd_counter = AliveCounter()
         self._ack_counter = AliveCounter()
@@ -153,6 +162,9 @@ class DriverCore:
         c = self.cfg
         self.qp = ResClfQp(J=c.J_kgm2, b=c.b_nms, k=c.k_nm_per_rad, eps=1.0 / c.eps_inv, tau_max=c.tau_max,
                            Q=None if c.Q == IDENTITY_Q else _q_matrix(c.Q))
+        # the largest command the MotorCommand frame can carry without exceeding tau_max once rounded
+        res = self.codec.spec("MotorCommand").by_name["TauM"].resolution
+        self._tau_limit = math.floor(c.tau_max / res + 1e-9) * res
         self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
         rx = getattr(self, "rx", None)
         if rx is None:  # receivers live as long as the driver: their counts are "since start"
@@ -172,7 +184,8 @@ class DriverCore:
     @property
     def rejected_frames(self) -> int:
         """Frames refused: failed E2E checks, bad tick sequence, undecodable payloads."""
-        return sum(r.rejected for r in self.rx.values()) + self.bad_sequence + self.decode_errors
+        return (sum(r.rejected for r in self.rx.values()) + self.bad_sequence + self.decode_errors
+                + self.invalid_setpoints)
 
     def _event(self, now_s: float, kind: str, **detail: Any) -> None:
         self.events.append((now_s, kind, detail))
@@ -206,7 +219,10 @@ class DriverCore:
         if self.state != ENABLED:
             return
         if not self._setpoint_fresh(now_s):
-            self.fault(now_s, "SETPOINT_TIMEOUT")
+            invalid = self._last_invalid_setpoint_s
+            stale = self._last_setpoint_s
+            self.fault(now_s, "SETPOINT_INVALID" if invalid is not None and (stale is None or invalid > stale)
+                       else "SETPOINT_TIMEOUT")
         elif not self._encoder_fresh(now_s):
             self.fault(now_s, "ENCODER_TIMEOUT")
 
@@ -229,10 +245,20 @@ class DriverCore:
                 self._check_watchdogs(now_s)
                 return []
         self._last_seq = seq
+        self._ticks += step
         if received_s is not None and now_s - received_s > 1.0 / self.cfg.control_rate_hz:
             self.late_cycles += 1
         self._check_watchdogs(now_s)  # a gap longer than the encoder timeout faults before this frame is used
         self._last_encoder_s = now_s
+        m = self.cfg.lockstep_period_ticks
+        if m and self._valid_setpoints <= (self._ticks - 1) // m:
+            # lockstep: this tick's setpoint has not arrived yet (two senders' frames may reach us in
+            # either order on a multi-CPU host): answer when it does, so the run stays deterministic
+            self._held = (s, seq, step, now_s)
+            return []
+        return self._control(s, seq, step)
+
+    def _control(self, s: dict[str, Any], seq: int, step: int) -> Out:
         c = self.cfg
         theta = theta_delta_from_counts(s["MotorCounts"], s["JointCounts"], c.counts_per_rev)
         rate = self.estimator.update(theta, step)  # step > 1: ticks the plant skipped or frames lost
@@ -242,6 +268,11 @@ class DriverCore:
         res = self.qp.solve(theta, rate, tau_d, tau_d_dot, tau_d_ddot)
         enabled = self.state == ENABLED
         tau_m = res.tau_m if enabled else 0.0
+        lim = self._tau_limit
+        if tau_m > lim:
+            tau_m = lim
+        elif tau_m < -lim:
+            tau_m = -lim
         out = [frames.motor_command(self.codec, tau_m, seq, self._cmd_counter.next(),
                                     active=enabled and res.active, saturated=enabled and res.saturated,
                                     enabled=enabled, node_id=self.node_id)]
@@ -257,8 +288,19 @@ class DriverCore:
         if self.rx["TorqueSetpoint"].check(data, now_s, received_s) is not Verdict.OK:
             return []
         s = self.codec.decode(self.codec.frame_id("TorqueSetpoint", self.node_id), data).signals
+        if abs(s["TauD"]) > self.cfg.tau_max:
+            # An intact frame asking for a spring torque the motor cannot hold (|tau_d| > tau_max):
+            # counted, never used, and it does not feed the watchdog (SETPOINT_INVALID if only these come).
+            self.invalid_setpoints += 1
+            self._last_invalid_setpoint_s = now_s
+            return []
         self._tau_d = (s["TauD"], s["TauDDot"], float(s["TauDDdot"]))
         self._last_setpoint_s = now_s
+        self._valid_setpoints += 1
+        held = self._held
+        if held is not None and self._valid_setpoints > (self._ticks - 1) // max(1, self.cfg.lockstep_period_ticks):
+            self._held = None
+            return self._control(held[0], held[1], held[2])
         return []
 
     def _on_control(self, data: bytes, now_s: float, received_s: float | None) -> Out:
@@ -289,6 +331,7 @@ class DriverCore:
                 self._event(now_s, "enable_refused", state=self.state, fault=self.fault_code)
         elif cmd == "CLEAR_FAULT" and self.state == FAULT:
             cause = {"SETPOINT_TIMEOUT": not self._setpoint_fresh(now_s),
+                     "SETPOINT_INVALID": not self._setpoint_fresh(now_s),
                      "ENCODER_TIMEOUT": not self._encoder_fresh(now_s)}.get(self.fault_code, False)
             if cause:
                 self._event(now_s, "clear_refused", fault=self.fault_code)

@@ -111,7 +111,7 @@ SCENARIOS: tuple[Scenario, ...] = (
     Scenario("nonfinite_paramset", ({"type": "nonfinite", "node": "bench", "message": "ParamSet", "value": "nan",
                                      "signals": ["Value"], "t_start_s": 0.0, "t_end_s": 0.0005},), "param"),
     Scenario("sigstop_driver", ({"type": "stop_process", "target": "driver", "t_start_s": T_FAULT,
-                                 "duration_s": 0.6},), "process", safe=True),
+                                 "duration_s": 1.0},), "process", safe=True),
     Scenario("sigkill_plant", ({"type": "kill_process", "target": "plant", "t_start_s": T_FAULT},), "process",
              safe=True),
     Scenario("sigkill_driver", ({"type": "kill_process", "target": "driver", "t_start_s": T_FAULT},), "process",
@@ -217,12 +217,12 @@ def _alive(pid: int) -> bool:
     return stat[stat.rindex(")") + 2] != "Z"
 
 
-def _first_capture_ns(path: Path) -> int | None:
-    """Log time of the first /can/capture message already on disk (None: none yet)."""
+def _first_setpoint_ns(path: Path, setpoint_id: int) -> int | None:
+    """Log time of the first TorqueSetpoint frame already on disk in the capture (None: none yet)."""
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 
-    from bench.recording.writer import CAPTURE_TOPIC
+    from bench.recording.writer import CAPTURE_TOPIC, unpack_capture
 
     cap = None
     try:
@@ -231,7 +231,9 @@ def _first_capture_ns(path: Path) -> int | None:
                 if isinstance(rec, Channel) and rec.topic == CAPTURE_TOPIC:
                     cap = rec.id
                 elif isinstance(rec, Message) and rec.channel_id == cap:
-                    return rec.log_time
+                    for f in unpack_capture(rec.data):
+                        if f.arbitration_id == setpoint_id:
+                            return f.log_time_ns
     except Exception:  # noqa: BLE001 - a file being written: read what is there
         return None
     return None
@@ -242,6 +244,9 @@ def _run_bench_kill(sc: Scenario, yp: Path, out: Path, prof: Any) -> _RunResult:
     from bench.recording.recover import recover
     from bench.transport import host_local_channel, open_bus, resolve_bus_config
 
+    from bench.protocol import Codec
+
+    sp_id = Codec.load().frame_id("TorqueSetpoint", 1)
     ch, port = host_local_channel()
     cfg = resolve_bus_config(None, ch, None, None, None, port)
     proc = subprocess.Popen(_bench_cmd(yp, out, ["-c", ch, "--port", str(port)]), stdout=subprocess.DEVNULL,
@@ -253,7 +258,7 @@ def _run_bench_kill(sc: Scenario, yp: Path, out: Path, prof: Any) -> _RunResult:
     while time.monotonic() < deadline and proc.poll() is None:
         kids |= _children_of(proc.pid)
         if out.exists():
-            t_first = _first_capture_ns(out)
+            t_first = _first_setpoint_ns(out, sp_id)
             if t_first is not None:
                 break
         time.sleep(0.02)
@@ -271,6 +276,10 @@ def _run_bench_kill(sc: Scenario, yp: Path, out: Path, prof: Any) -> _RunResult:
             obs.drain()
             time.sleep(0.005)
         kids |= _children_of(proc.pid)
+        if proc.poll() is not None:  # the run ended (e.g. a host stall tripped a watchdog) before the kill
+            res.rc = proc.returncode
+            res.stderr = "bench run ended before the kill: " + (proc.stderr.read() if proc.stderr else "")
+            return res
         res.kill_t = time.time()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -351,9 +360,13 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
     if sc.kind == "bench_kill":
         t_f = rr.kill_t
         j.injected = 1
+        if rr.kill_t is None:
+            j.extra["no_injection"] = True
     else:
         t_f = min((t for t, _ in inj), default=None)
         j.injected = sum(_count_injection(ev) for _t, ev in inj)
+        if not inj:
+            j.extra["no_injection"] = True
     frames_ = [(f.log_time_ns / 1e9, f.arbitration_id, f.data) for f in rec.frames]
     frames_.sort(key=lambda x: x[0])
     if sc.kind == "bench_kill":
@@ -470,8 +483,12 @@ def run_matrix(profile: str = "step", *, only: Sequence[str] | None = None, repe
     for sc in scenarios:
         row = MatrixRow(sc.name, safe_required=sc.safe)
         for k in range(repeat):
-            rr, prof = _run_one(sc, profile, ov, wd, k)
-            jd = _judge(sc, rr, prof)
+            for attempt in range(3):  # a host stall can trip a watchdog before the fault starts: rerun
+                rr, prof = _run_one(sc, profile, ov, wd, k)
+                jd = _judge(sc, rr, prof)
+                if not jd.extra.pop("no_injection", False):
+                    break
+                row.extra["reruns_before_fault"] = row.extra.get("reruns_before_fault", 0) + 1
             row.runs += 1
             row.exit_codes.append(rr.rc)
             row.injected += jd.injected

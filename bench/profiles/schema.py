@@ -387,6 +387,10 @@ def _parse_setpoint(ctx: Ctx, data: Any, ctrl: Controller) -> Setpoint:
         )
     sig = parse_signal(ctx, o.raw("signal"), o.at("signal"))
     check_signal_range(ctx, sig, o.at("signal"))
+    peak = sig.peak_abs()
+    if peak > ctrl.tau_max + 1e-9:
+        ctx.fail(o.at("signal"), f"peaks at {peak:g} N m, above controller.tau_max = {ctrl.tau_max:g} N m: the "
+                 "driver refuses setpoints it cannot hold (|tau_d| > tau_max)")
     return Setpoint(rate_hz=rate, signal=sig)
 
 

@@ -9,6 +9,7 @@ everything it could read to a new, finished file, with a ``recovered`` event say
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,7 +59,7 @@ def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
                         metadata.append(rec)
                     elif isinstance(rec, Attachment):
                         attachments.append(rec)
-            except (McapError, ValueError, EOFError, OSError, KeyError) as exc:  # the cut-off tail
+            except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:  # the cut-off tail
                 truncated, reason = True, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
     except FileNotFoundError as exc:
         raise RecordingError(f"{src}: no such recording") from exc

@@ -86,7 +86,7 @@ def recording_profile(rec: Recording) -> Profile:
     blob = rec.attachments.get(PROFILE_ATTACHMENT)
     if blob is None:
         raise RecordingError(f"{rec.path}: no {PROFILE_ATTACHMENT} attachment; not a bench recording")
-    return load_profile_text(blob.decode(), source=f"{rec.path}:{PROFILE_ATTACHMENT}")
+    return load_profile_text(_text(rec, PROFILE_ATTACHMENT, blob), source=f"{rec.path}:{PROFILE_ATTACHMENT}")
 
 
 def recording_codec(rec: Recording) -> Codec:
@@ -94,7 +94,14 @@ def recording_codec(rec: Recording) -> Codec:
     blob = rec.attachments.get(DBC_ATTACHMENT)
     if blob is None:
         raise RecordingError(f"{rec.path}: no {DBC_ATTACHMENT} attachment; not a bench recording")
-    return Codec.from_string(blob.decode())
+    return Codec.from_string(_text(rec, DBC_ATTACHMENT, blob), source=f"{rec.path}:{DBC_ATTACHMENT}")
+
+
+def _text(rec: Recording, name: str, blob: bytes) -> str:
+    try:
+        return blob.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{rec.path}: attachment {name} is not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
 
 
 def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSeries:

@@ -40,7 +40,7 @@ from typing import Any
 
 import yaml
 
-from bench.errors import ConfigError, RunError
+from bench.errors import ConfigError, ProtocolError, RunError
 from bench.faults import FaultyBus, dump_faults_file, faults_for_node, process_faults, read_log
 from bench.faults.runlog import ARM_ON, injection_record
 from bench.profiles import Profile, profile_to_dict
@@ -57,7 +57,7 @@ from bench.transport import Bus, BusConfig, open_bus
 LOCKSTEP_TIMEOUT_S = 10.0  # driver watchdogs in lockstep: wall-clock stalls must not change the run
 #: a child without a heartbeat this long while streaming is frozen (heartbeats every 20 ms; this
 #: host stalls processes up to ~20 ms)
-HEARTBEAT_SILENCE_S = 0.25
+HEARTBEAT_SILENCE_S = 0.5  # at least; 2.5x the profile's longest watchdog when that is longer
 #: after an abort, keep recording this long (the watchdog reactions of the nodes: 20-50 ms timeouts)
 LINGER_S = 0.15
 #: realtime: write the captured frames to the file at least this often (a killed bench loses less)
@@ -85,6 +85,8 @@ class RunOptions:
     def __post_init__(self) -> None:
         if self.mode not in ("realtime", "lockstep"):
             raise ConfigError(f"unknown mode {self.mode!r} (realtime or lockstep)", field="--mode")
+        if not 1 <= self.driver_node_id <= 13:
+            raise ConfigError(f"driver node id {self.driver_node_id} out of range 1..13", field="--node-id")
         if self.attach and self.mode != "realtime":
             raise ConfigError("--attach runs against a real driver: realtime only", field="--mode")
 
@@ -111,6 +113,7 @@ class _Session:
         self.commands = 0
         self.cpu_pct: float | None = None  # the bench's own CPU use while streaming (realtime)
         self.ticks_since_start = 0  # encoder frames heard since the first setpoint
+        self.bad_frames = 0
         self._streaming = False
         self._sp_id = codec.frame_id("TorqueSetpoint", node_id)
         self._enc_id = codec.frame_id("EncoderFeedback", node_id)
@@ -124,6 +127,7 @@ class _Session:
         self.t_first_setpoint: float | None = None  # time.time() of the first setpoint sent
         self.process_faults: _ProcessFaults | None = None
         self.watch_silence = False  # set while streaming with children
+        self.silence_s = HEARTBEAT_SILENCE_S
         self._next_flush = 0.0
         self.flush_period_s: float | None = None
 
@@ -170,7 +174,7 @@ class _Session:
     def _check_silence(self, now: float) -> None:
         for node, name in ((self.node_id, "motor-driver"), (self._plant_node, "plant-emulator")):
             last = self._last_hb.get(node)
-            if last is None or now - last <= HEARTBEAT_SILENCE_S:
+            if last is None or now - last <= self.silence_s:
                 continue
             child = self.children.get(name)
             if child is None:
@@ -195,7 +199,11 @@ class _Session:
         elif fid >> 4 == self._hb_class:
             if self.codec.check_e2e("Heartbeat", data):
                 node = fid & 0xF
-                hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
+                try:
+                    hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
+                except ProtocolError:  # valid CRC, content outside the DBC: recorded, counted, not used
+                    self.bad_frames += 1
+                    return
                 self._last_hb[node] = time.monotonic()
                 key = (hb.state, hb.fault_code)
                 if self._node_state.get(node) != key:
@@ -205,7 +213,11 @@ class _Session:
                     self.writer.event(int(fr.timestamp_s * 1e9), kind, node_id=node, state=hb.state,
                                       fault=hb.fault_code, rejected_frames=hb.rejected_frames)
         elif fid == self._ack_id:
-            f = frames.parse_param_ack(self.codec, data)
+            try:
+                f = frames.parse_param_ack(self.codec, data)
+            except ProtocolError:
+                self.bad_frames += 1
+                return
             self.acks[f.param_name or str(f.param_id)] = f.result
 
     def drain(self, check: bool = True) -> int:
@@ -425,6 +437,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
         s.watch_silence = not opts.attach
+        t = profile.timeouts
+        s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
         with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
             if opts.mode == "lockstep":
                 _stream_lockstep(s, bf, profile, opts, progress)
@@ -498,7 +512,8 @@ def _configure(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
         s.send(bf.control("DISABLE") if _driver_state(s) == "ENABLED" else bf.control("CLEAR_FAULT"))
         s.wait(lambda: _driver_state(s) == "DISABLED", opts.reply_timeout_s, "DISABLED driver before configuring")
     timeout = LOCKSTEP_TIMEOUT_S if opts.mode == "lockstep" else None
-    for name, frame in bf.params(encoder_timeout_s=timeout, setpoint_timeout_s=timeout):
+    for name, frame in bf.params(encoder_timeout_s=timeout, setpoint_timeout_s=timeout,
+                                 lockstep=opts.mode == "lockstep"):
         s.acks.pop(name, None)
         s.send(frame)
         s.wait(lambda n=name: n in s.acks, opts.reply_timeout_s, f"ParamAck for {name}")

@@ -91,7 +91,7 @@ _PARAM_FIELD = {
     "FEEDFORWARD": "controller.feedforward", "RATE_CUTOFF": "controller.rate_cutoff_hz",
     "COUNTS_PER_REV": "rig.encoders.counts_per_rev", "SETPOINT_TIMEOUT": "timeouts.setpoint_s",
     "ENCODER_TIMEOUT": "timeouts.encoder_s", "TELEMETRY_DECIMATION": "telemetry_decimation",
-    "Q11": "controller.Q", "Q12": "controller.Q", "Q22": "controller.Q",
+    "Q11": "controller.Q", "Q12": "controller.Q", "Q22": "controller.Q", "LOCKSTEP_PERIOD": "setpoint.rate_hz",
 }
 _LINK_FIELDS = ("link_mass_kg", "link_length_m", "link_inertia_kgm2", "joint_damping_nms",
                 "joint_coulomb_nm", "gravity_mps2")

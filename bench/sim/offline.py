@@ -9,8 +9,6 @@ nanoseconds (each frame 1 ns after the previous one within a tick, so the order 
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -177,8 +175,3 @@ def default_output(profile: Profile, mode: str, directory: str | Path = "runs") 
     d.mkdir(parents=True, exist_ok=True)
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return d / f"{profile.name}-{mode}-{stamp}.mcap"
-
-
-def metrics_json(metrics: dict[str, Any]) -> str:
-    """Metrics as compact JSON (NaN -> null)."""
-    return json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()})
