@@ -117,8 +117,9 @@ def test_lockstep_equals_offline_under_cpu_load(tmp_path):
 @pytest.mark.parametrize("bus_kind", BUSES)
 def test_realtime_run_records_timing(tmp_path, bus_kind):
     # Generous watchdogs: this checks the realtime machinery, not this shared machine's latency.
+    slow = ["controller.rate_hz=500", "setpoint.rate_hz=100"] if bus_kind == "vcan" else []  # TCG: ~15x slower
     prof = load_profile("step", ["duration_s=0.3", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5",
-                                 "timeouts.command_s=0.5"])
+                                 "timeouts.command_s=0.5", *slow])
     out = tmp_path / "rt.mcap"
     outcome = run_on_bus(prof, _opts(bus_kind, output=out, mode="realtime"))
     assert outcome.aborted is None

@@ -190,6 +190,12 @@ class RunWriter:
         self._writer.add_message(self._capture_ch, batch[0].log_time_ns, pack_capture(batch),
                                  batch[-1].log_time_ns, self._seq)
 
+    def flush(self) -> None:
+        """Put everything recorded so far into the file: captured frames, the open chunk, the stream."""
+        self.flush_capture()
+        self._writer.flush()  # ends the open chunk (mcap >= 1.2) and flushes the stream
+        self._stream.flush()
+
     def _raw_message(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         self._seq += 1  # formatted directly: the raw topic is written for every frame of a run
         self._writer.add_message(self._raw_ch, log_time_ns,

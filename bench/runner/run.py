@@ -31,7 +31,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,14 +40,15 @@ from typing import Any
 import yaml
 
 from bench.errors import ConfigError, ProtocolError, RunError
-from bench.faults import FaultyBus, dump_faults_file, faults_for_node, process_faults, read_log
-from bench.faults.runlog import ARM_ON, injection_record
+from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.report.judge import TIMING_EVENT, Report, judge_and_close
 from bench.procutil import NoGC
 from bench.runner.children import Children, make_workdir
+from bench.runner import faultwire
+from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
 from bench.runner.timing import traffic_figures
 from bench.session import BenchFrames
 from bench.sim.offline import recording_metadata
@@ -125,7 +125,7 @@ class _Session:
         self._node_state: dict[int, tuple[str, str]] = {}
         self._last_hb: dict[int, float] = {}
         self.t_first_setpoint: float | None = None  # time.time() of the first setpoint sent
-        self.process_faults: _ProcessFaults | None = None
+        self.process_faults: ProcessFaults | None = None
         self.watch_silence = False  # set while streaming with children
         self.silence_s = HEARTBEAT_SILENCE_S
         self._next_flush = 0.0
@@ -261,117 +261,7 @@ class _WireTap:
 
 def flush_recording(writer: RunWriter) -> None:
     """Put everything recorded so far into the file (captured frames, the open chunk, the stream)."""
-    writer.flush_capture()
-    flush = getattr(writer, "flush", None)
-    if callable(flush):
-        flush()
-        return
-    inner = getattr(writer, "_writer", None)  # the mcap Writer: finish the chunk, flush the stream
-    if inner is not None and hasattr(inner, "flush"):
-        inner.flush()
-
-
-def _ns(t_s: float) -> int:
-    return int(round(t_s * 1e9))
-
-
-def _injection_logger(writer: RunWriter, bus_ref: list[Any]):
-    def log(inj: Any) -> None:
-        t0 = bus_ref[0].t0 if bus_ref else None
-        rec = injection_record(inj, t0)
-        writer.event(_ns(rec["t_abs_s"]) if rec["t_abs_s"] is not None else time.time_ns(), "fault_injected", **rec)
-
-    return log
-
-
-def _wrap_bench_bus(tap: _WireTap, profile: Profile, codec: Codec, writer: RunWriter, opts: RunOptions) -> Any:
-    mine = faults_for_node(profile.faults, "bench")
-    if not mine:
-        return tap
-    arm = "ParamSet" if any(getattr(f, "message", None) == "ParamSet" for f in mine) else ARM_ON
-    ref: list[Any] = []
-    fb = FaultyBus(tap, mine, codec=codec, clock=time.time, log=_injection_logger(writer, ref), node="bench",
-                   arm_on=arm, driver_node_id=opts.driver_node_id)
-    ref.append(fb)
-    return fb
-
-
-class _ProcessFaults:
-    """stop_process / kill_process of the plant or the driver, at ``t_start_s`` after the first setpoint."""
-
-    _NAMES = {"plant": "plant-emulator", "driver": "motor-driver"}
-
-    def __init__(self, faults: tuple[Any, ...], children: Children, writer: RunWriter) -> None:
-        self.children, self.writer = children, writer
-        self.todo = sorted((f.t_start_s, i, f) for i, f in enumerate(faults) if f.target in self._NAMES)
-        self.resume: list[tuple[float, int, Any]] = []
-        self.stopped: set[int] = set()
-
-    def poll(self, now_s: float) -> None:
-        while self.todo and self.todo[0][0] <= now_s:
-            _t, i, f = self.todo.pop(0)
-            child = self.children.get(self._NAMES[f.target])
-            if child is None or child.proc.poll() is not None:
-                continue
-            pid = child.proc.pid
-            sig = signal.SIGSTOP if f.type == "stop_process" else signal.SIGKILL
-            t_abs = time.time()
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                continue
-            if sig == signal.SIGSTOP:
-                self.stopped.add(pid)
-                self.resume.append((f.t_start_s + f.duration_s, i, child))
-            self.writer.event(_ns(t_abs), "fault_injected", type=f.type, node="bench", target=f.target,
-                              pid=pid, signal=sig.name, fault=i, t_s=now_s, t_abs_s=t_abs,
-                              **({"duration_s": f.duration_s} if f.duration_s is not None else {}))
-        for item in list(self.resume):
-            if item[0] <= now_s:
-                self.resume.remove(item)
-                self._cont(item[2], now_s)
-
-    def _cont(self, child: Any, now_s: float | None) -> None:
-        pid = child.proc.pid
-        if pid not in self.stopped:
-            return
-        self.stopped.discard(pid)
-        try:
-            os.kill(pid, signal.SIGCONT)
-        except ProcessLookupError:
-            return
-        self.writer.event(time.time_ns(), "fault_cleared", type="stop_process", target=child.name, pid=pid,
-                          signal="SIGCONT", t_s=now_s)
-
-    def release_all(self) -> None:
-        """SIGCONT every child still stopped (before the children are stopped)."""
-        for _t, _i, child in list(self.resume):
-            self._cont(child, None)
-        self.resume.clear()
-
-
-def _fault_files(profile: Profile, workdir: Path, codec: Codec) -> dict[str, tuple[Path, Path]]:
-    """Faults file and log path per child node that has bus faults."""
-    out = {}
-    for node in ("plant", "driver"):
-        mine = faults_for_node(profile.faults, node)
-        if mine:
-            ff, log = workdir / f"{node}.faults.json", workdir / f"{node}.faults.log"
-            dump_faults_file(mine, ff, codec)
-            out[node] = (ff, log)
-    return out
-
-
-def _merge_child_logs(writer: RunWriter, files: dict[str, tuple[Path, Path]]) -> None:
-    for node, (_ff, log) in files.items():
-        try:
-            entries = read_log(log)
-        except (OSError, ValueError) as exc:
-            writer.event(time.time_ns(), "fault_log_missing", node=node, reason=str(exc))
-            continue
-        for rec in entries:
-            t = rec.get("t_abs_s")
-            writer.event(_ns(t) if isinstance(t, (int, float)) else time.time_ns(), "fault_injected", **rec)
+    writer.flush()
 
 
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
@@ -416,21 +306,21 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     bf: BenchFrames | None = None
     s: _Session | None = None
     fault_files: dict[str, tuple[Path, Path]] = {}
-    pfaults: _ProcessFaults | None = None
+    pfaults: ProcessFaults | None = None
     try:
         raw_bus = open_bus(opts.bus)
-        bus = _wrap_bench_bus(_WireTap(raw_bus, writer), profile, codec, writer, opts)
+        bus = wrap_bench_bus(_WireTap(raw_bus, writer), profile, codec, writer, opts.driver_node_id)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
         if opts.mode == "realtime":
             s.flush_period_s = FLUSH_PERIOD_S
         if not opts.attach:
-            fault_files = _fault_files(profile, workdir, codec)
+            fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
             children.start("motor-driver", driver_args)
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
             if pf:
-                pfaults = s.process_faults = _ProcessFaults(pf, children, writer)
+                pfaults = s.process_faults = ProcessFaults(pf, children, writer)
         _startup(s, opts, codec)
         bf = BenchFrames(codec, profile, opts.driver_node_id)
         _configure(s, bf, opts)
@@ -465,7 +355,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         children.stop()
         if bus is not None:
             bus.close()
-    _merge_child_logs(writer, fault_files)
+    merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
