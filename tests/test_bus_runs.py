@@ -46,6 +46,8 @@ def _opts(bus_kind: str, **kw) -> RunOptions:
     if bus_kind == "vcan":
         kw.setdefault("startup_timeout_s", 300.0)
         kw.setdefault("reply_timeout_s", 30.0)
+        kw.setdefault("spin", "none")  # an emulated CPU: busy-polling only starves the other process
+        kw.setdefault("pin_cpus", False)
     return RunOptions(bus=_bus(bus_kind), **kw)
 
 
@@ -117,7 +119,7 @@ def test_lockstep_equals_offline_under_cpu_load(tmp_path):
 @pytest.mark.parametrize("bus_kind", BUSES)
 def test_realtime_run_records_timing(tmp_path, bus_kind):
     # Generous watchdogs: this checks the realtime machinery, not this shared machine's latency.
-    slow = ["controller.rate_hz=500", "setpoint.rate_hz=100"] if bus_kind == "vcan" else []  # TCG: ~15x slower
+    slow = ["controller.rate_hz=100", "setpoint.rate_hz=50", "duration_s=1.0"] if bus_kind == "vcan" else []  # TCG
     prof = load_profile("step", ["duration_s=0.3", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5",
                                  "timeouts.command_s=0.5", *slow])
     out = tmp_path / "rt.mcap"

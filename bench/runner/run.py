@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,7 +40,7 @@ from typing import Any
 
 import yaml
 
-from bench.errors import ConfigError, ProtocolError, RunError
+from bench.errors import ConfigError, ProtocolError, RunError, TransportError
 from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
@@ -340,7 +341,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         s.wait(lambda: _driver_state(s) != "ENABLED", opts.reply_timeout_s, "DISABLED heartbeat after DISABLE")
     except KeyboardInterrupt:
         aborted = "interrupted (Ctrl-C)"
-    except RunError as exc:
+    except (RunError, TransportError, ProtocolError) as exc:  # the recording is finished all the same
         aborted = str(exc)
     finally:
         t_run[1] = t_run[1] or time.time_ns()
@@ -357,6 +358,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             bus.close()
     merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
+    shutil.rmtree(workdir, ignore_errors=True)  # child stderr was quoted in any abort message
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
     if aborted:
