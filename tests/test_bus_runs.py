@@ -191,3 +191,31 @@ def test_ctrl_c_disables_stops_children_and_finishes_the_recording(tmp_path):
     for pid in children:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+@pytest.mark.slow
+def test_attach_to_a_driver_already_on_the_bus(tmp_path):
+    """HIL as a firmware developer runs it: `plant-emulator` and `motor-driver` started on their own,
+    then `bench run --attach` finds the driver by its heartbeat, configures, runs and judges it."""
+    overrides = ["duration_s=0.5", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5", "timeouts.command_s=0.5"]
+    prof = load_profile("step", overrides)
+    cfg = _bus("host")
+    sets = [a for o in overrides for a in ("--set", o)]
+    procs = [subprocess.Popen([sys.executable, "-m", "bench.driver", *cfg.cli_args(), "--parent-pid", str(os.getpid())]),
+             subprocess.Popen([sys.executable, "-m", "plant_emulator", "step", *sets, *cfg.cli_args(),
+                               "--parent-pid", str(os.getpid())])]
+    try:
+        out = tmp_path / "attached.mcap"
+        outcome = run_on_bus(prof, RunOptions(bus=cfg, output=out, attach=True, startup_timeout_s=60))
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=30)
+    assert outcome.aborted is None
+    rec = read_recording(out)
+    assert rec.run["mode"] == "attached"
+    assert outcome.report.metrics["samples"] > 0.9 * prof.n_ticks
+    # the attached driver really tracked the step (untracked, |error| would be 5 N m for 90 % of the run)
+    assert outcome.report.metrics["rms_error_nm"] < 1.5
+    assert outcome.report.metrics["fraction_below_0p1_nm"] > 0.5
+    assert all(p.returncode is not None for p in procs)
