@@ -103,7 +103,7 @@ def test_attach_needs_realtime(in_tmp):
 
 
 @pytest.mark.parametrize("iface", [[], ["--interface", "udp_multicast"]])
-@pytest.mark.parametrize("channel", ["ff02::1", "ff15::5ea:1", "ff0e::1", "239.74.163.2", "::1", "not-an-address"])
+@pytest.mark.parametrize("channel", ["ff02::1", "ff15::5ea:1", "ff0e::1", "239.1.2.3", "::1", "not-an-address"])
 def test_host_local_channel_outside_ff11_is_refused(in_tmp, iface, channel):
     res = invoke(["run", "step", *iface, "--channel", channel, "-o", in_tmp / "x.mcap"])
     line = assert_invalid(res, "--channel", channel)
