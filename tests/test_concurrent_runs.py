@@ -20,7 +20,7 @@ from bench.sim.offline import simulate
 from test_bus_runs import _assert_same_run, loop_frames
 
 ENC_ID = Codec.load().frame_id("EncoderFeedback", 1)
-RUNS = {"A": ("step", "0.2"), "B": ("weighted_sine", "0.2")}
+RUNS = {"A": ("step", "1.0"), "B": ("weighted_sine", "1.0")}  # long enough that the loops overlap
 
 
 @pytest.mark.slow
