@@ -144,7 +144,7 @@ class DriverCore:
         self._last_seq: int | None = None
         self._tau_d = (0.0, 0.0, 0.0)
         self._telemetry_count = 0
-        ids = {name: codec.frame_id(name, self.node_id) for name in
+        self._ids = ids = {name: codec.frame_id(name, self.node_id) for name in
                ("EncoderFeedback", "TorqueSetpoint", "DriverControl", "ParamSet")}
         self._dispatch = {
             ids["EncoderFeedback"]: self._on_encoder,
@@ -231,7 +231,7 @@ class DriverCore:
             self._check_watchdogs(now_s)
             return []
         try:
-            s = self.codec.decode(self.codec.frame_id("EncoderFeedback", self.node_id), data).signals
+            s = self.codec.decode(self._ids["EncoderFeedback"], data).signals
         except ProtocolError:
             self.decode_errors += 1
             return []
@@ -287,7 +287,7 @@ class DriverCore:
     def _on_setpoint(self, data: bytes, now_s: float, received_s: float | None) -> Out:
         if self.rx["TorqueSetpoint"].check(data, now_s, received_s) is not Verdict.OK:
             return []
-        s = self.codec.decode(self.codec.frame_id("TorqueSetpoint", self.node_id), data).signals
+        s = self.codec.decode(self._ids["TorqueSetpoint"], data).signals
         if abs(s["TauD"]) > self.cfg.tau_max:
             # An intact frame asking for a spring torque the motor cannot hold (|tau_d| > tau_max):
             # counted, never used, and it does not feed the watchdog (SETPOINT_INVALID if only these come).
@@ -382,6 +382,13 @@ class DriverCore:
         self._last_hb_s = now_s
         return [frames.heartbeat(self.codec, self.node_id, self.state, self.fault_code, self._hb_counter.next(),
                                  rejected_frames=self.rejected_frames, late_cycles=self.late_cycles)]
+
+    def shutdown(self, now_s: float) -> Out:
+        """The process is stopping: leave ENABLED (a FAULT stays latched) and say so in a heartbeat."""
+        if self.state == ENABLED:
+            self.state = DISABLED
+            self._event(now_s, "disabled", reason="shutdown")
+        return self._heartbeat(now_s)
 
     def poll(self, now_s: float) -> Out:
         """Run the time-based watchdogs and send the heartbeat when it is due."""

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from bench.driver.core import DISABLED, DriverCore
+from bench.driver.core import DriverCore
 from bench.transport import Bus
 
 log = logging.getLogger("bench.driver")
@@ -59,7 +59,6 @@ def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
             for t_ev, kind, detail in core.events:
                 log.info("t=%.4f s %s %s", t_ev, kind, detail)
             core.events.clear()
-    core.state = DISABLED if core.state != "FAULT" else core.state
-    for fid, data in core.poll(float("inf")):
+    for fid, data in core.shutdown(clock() - t0):
         send(fid, data)
     return stats

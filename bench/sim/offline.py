@@ -19,7 +19,7 @@ from bench import __version__
 from bench.driver.core import DriverConfig, DriverCore
 from bench.errors import RunError
 from bench.profiles import Profile, profile_to_dict
-from bench.protocol import Codec
+from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT, judge_and_close
 from bench.session import PARAM_ORDER, BenchFrames
@@ -102,8 +102,6 @@ class _BenchListener:
 
     def on_frame(self, arbitration_id: int, data: bytes, now_s: float) -> list:
         if arbitration_id == self._ack_id:
-            from bench.protocol import frames
-
             f = frames.parse_param_ack(self.codec, data)
             self.acks[f.param_name or str(f.param_id)] = f.result
         return []
