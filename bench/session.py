@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from bench.driver.core import PARAMS
 from bench.profiles import Profile
-from bench.protocol import AliveCounter, Codec, frames
+from bench.protocol import Codec, FrameCounter, frames
 
 #: ParamSet order used to configure a driver from a profile (each answered by a ParamAck).
 PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWARD", "RATE_CUTOFF",
@@ -47,31 +47,58 @@ def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
 
 @dataclass
 class BenchFrames:
-    """Builds the bench's frames for one driver node (keeps the alive counters of each stream)."""
+    """Builds the bench's frames for one driver node in one session (keeps each stream's sequence).
+
+    A session starts with :meth:`open_session` (the request, tagged ``request_tag``); once the driver's
+    SessionGrant is heard, :meth:`start_session` binds every later frame to the granted session and
+    restarts the sequences (control frames from 1, parameters and setpoints from 0).
+    """
 
     codec: Codec
     profile: Profile
     driver_node_id: int = 1
+    request_tag: int = 1
 
     def __post_init__(self) -> None:
-        self._sp = AliveCounter()
-        self._ctl = AliveCounter()
-        self._par = AliveCounter()
+        self.session = 0
+        self._sp = FrameCounter()
+        self._ctl = FrameCounter()
+        self._ctl.next()  # Seq 0 is the OPEN_SESSION request's
+        self._par = FrameCounter()
         self.setpoint_period_ticks = self.profile.setpoint_decimation
         self.dt_s = self.profile.controller.dt_s
         self._signal = self.profile.setpoint.signal
+
+    def open_session(self) -> tuple[int, bytes]:
+        """The DriverControl OPEN_SESSION request (its Session field carries ``request_tag``)."""
+        return frames.driver_control(self.codec, "OPEN_SESSION", 0, node_id=self.driver_node_id,
+                                     session=self.request_tag)
+
+    def grant_matches(self, grant: frames.SessionGrantFrame) -> bool:
+        """True if ``grant`` answers this bench's request."""
+        return grant.request_tag == self.request_tag and grant.session & 0xFF != 0
+
+    def start_session(self, session: int) -> None:
+        """Bind every later frame to ``session`` (as granted by the driver); sequences restart."""
+        self.session = session
+        self._sp.reset()
+        self._ctl.reset()
+        self._ctl.next()
+        self._par.reset()
 
     def params(self, *, encoder_timeout_s: float | None = None, setpoint_timeout_s: float | None = None,
                lockstep: bool = True) -> list[tuple[str, tuple[int, bytes]]]:
         """One ParamSet frame per driver parameter (timeouts may be overridden), with its name."""
         vals = driver_params(self.profile, encoder_timeout_s=encoder_timeout_s, setpoint_timeout_s=setpoint_timeout_s,
                              lockstep=lockstep)
-        return [(name, frames.param_set(self.codec, name, vals[name], self._par.next(), node_id=self.driver_node_id))
+        return [(name, frames.param_set(self.codec, name, vals[name], self._par.next(), node_id=self.driver_node_id,
+                                        session=self.session))
                 for name in PARAM_ORDER]
 
     def control(self, command: str) -> tuple[int, bytes]:
-        """A DriverControl frame (ENABLE, DISABLE, CLEAR_FAULT, ESTOP, NOP)."""
-        return frames.driver_control(self.codec, command, self._ctl.next(), node_id=self.driver_node_id)
+        """A DriverControl frame (ENABLE, DISABLE, CLEAR_FAULT, ESTOP, NOP) of the session."""
+        return frames.driver_control(self.codec, command, self._ctl.next(), node_id=self.driver_node_id,
+                                     session=self.session)
 
     def setpoint_value(self, k: int) -> tuple[float, float, float]:
         """tau_d and its derivatives for setpoint k (time k * setpoint period), clipped to the frame's range."""
@@ -82,7 +109,8 @@ class BenchFrames:
     def setpoint(self, k: int) -> tuple[int, bytes]:
         """The TorqueSetpoint frame of setpoint k."""
         tau, dot, ddot = self.setpoint_value(k)
-        return frames.torque_setpoint(self.codec, tau, dot, ddot, self._sp.next(), node_id=self.driver_node_id)
+        return frames.torque_setpoint(self.codec, tau, dot, ddot, self._sp.next(), node_id=self.driver_node_id,
+                                      session=self.session)
 
 
 def _clip(v: float, lim: float) -> float:

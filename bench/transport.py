@@ -8,13 +8,26 @@ and port so two runs on one host never hear each other. For the host-local bus t
 group outside ``ff11::/16``: python-can's default group and hop limit reach the LAN.
 
 :class:`Bus` wraps a python-can bus with the two calls the roles need, ``send(id, data)`` and
-``recv(timeout) -> Frame | None``, with frames as plain ``(timestamp_s, arbitration_id, data)``.
+``recv(timeout) -> Frame | None``, with frames as plain ``(timestamp_s, arbitration_id, data,
+received_mono_s)``.
+
+The host-local bus hears only its own group. python-can binds its socket to ``('::', port)``, so any
+datagram in its format sent to the port on any local address (127.0.0.1, ::1, the LAN addresses) would
+be a bus frame. Binding to the group is not workable (a socket bound to ``ff11::...%eth0`` cannot send:
+"Network is unreachable"), so this module never calls python-can's own receive on the host-local bus: it
+reads the socket itself with ``IPV6_RECVPKTINFO`` and delivers a datagram only when its destination is
+the bus's group (others are dropped and counted, :attr:`Bus.foreign_datagrams`). Interface-local
+multicast cannot come from the wire: Linux drops it on input (net/ipv6/ip6_input.c, ``ip6_rcv_core``:
+"RFC4291 Errata ID: 3480 ... Packets with interface-local scope received from another node must be
+discarded", a packet to an ``ff11::`` group that is neither ``PACKET_LOOPBACK`` nor received on a
+loopback device), so a datagram addressed to the group was sent by a process on this host.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import os
+import select
 import socket
 import struct
 import time
@@ -36,14 +49,35 @@ _PORT_SPAN = 2000
 RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
 _IPV6_MULTICAST_ALL = 29  # linux/in6.h; not exported by the socket module
 _SO_TIMESTAMPNS = 35  # asm-generic/socket.h; python-can enables it on its multicast socket
+_IPV6_RECVPKTINFO = getattr(socket, "IPV6_RECVPKTINFO", 49)  # linux/in6.h
+_IPV6_PKTINFO = getattr(socket, "IPV6_PKTINFO", 50)
+_ANCILLARY_BYTES = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(20)  # timespec + in6_pktinfo
 
 
 class Frame(NamedTuple):
-    """One received CAN frame (timestamp in seconds, the receiver's clock)."""
+    """One received CAN frame.
+
+    ``timestamp_s``: the receive time on the wall clock (``time.time`` epoch; the kernel's stamp where
+    there is one): for recordings and log times only, never for a watchdog (the wall clock steps).
+    ``received_mono_s``: the same instant on ``time.monotonic``: the wall stamp only measures how long
+    the frame waited in the queue. Every age check and watchdog uses this one.
+    """
 
     timestamp_s: float
     arbitration_id: int
     data: bytes
+    received_mono_s: float
+
+
+def _frame(wall_stamp: float, arbitration_id: int, data: bytes) -> Frame:
+    """A frame stamped ``wall_stamp`` (wall clock) by the receiver, with its monotonic receive time.
+
+    A wall-clock step between the stamp and this call changes the measured queueing age only: a step
+    back counts as no wait; a step forward makes the frames queued across it look old (refused as stale
+    once, never accepted late).
+    """
+    mono, wall = time.monotonic(), time.time()
+    return Frame(wall_stamp, arbitration_id, data, mono - max(0.0, wall - wall_stamp))
 
 
 @dataclass(frozen=True)
@@ -185,13 +219,22 @@ class Bus:
         # (they come back in send order).
         self._echoes: deque[tuple[int, bytes]] | None = (
             deque(maxlen=4096) if config.host_local and not receive_own else None)
+        #: host-local bus: datagrams dropped because they were not sent to this bus's group
+        self.foreign_datagrams = 0
         self._raw: socket.socket | None = None
+        self._group = b""
         if config.host_local:
+            # python-can's own receive is never called on this socket (it would deliver unicast from
+            # any local address, and it refuses the destination-address control message)
             try:
+                self._group = socket.inet_pton(socket.AF_INET6, config.channel.split("%", 1)[0])
                 self._raw = socket.socket(fileno=os.dup(bus.fileno()))
                 self._raw.setblocking(False)
-            except (OSError, NotImplementedError, AttributeError):
-                self._raw = None
+                self._raw.setsockopt(socket.IPPROTO_IPV6, _IPV6_RECVPKTINFO, 1)
+            except (OSError, NotImplementedError, AttributeError, ValueError) as exc:
+                if self._raw is not None:
+                    self._raw.close()
+                raise TransportError(f"cannot filter {config.describe()} by destination group: {exc}") from exc
 
     def send(self, arbitration_id: int, data: bytes) -> None:
         """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it)."""
@@ -206,6 +249,8 @@ class Bus:
 
     def recv(self, timeout_s: float | None) -> Frame | None:
         """The next frame from another node, or None after ``timeout_s`` (None: block)."""
+        if self._raw is not None:
+            return self._recv_raw(timeout_s)
         while True:
             try:
                 msg = self._bus.recv(timeout_s)
@@ -213,7 +258,7 @@ class Bus:
                 raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
             if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 return None
-            frame = Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+            frame = _frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
             echoes = self._echoes
             if echoes and echoes[0] == (frame.arbitration_id, frame.data):
                 echoes.popleft()
@@ -234,32 +279,77 @@ class Bus:
                 out.append(fr)
             return out
         out = []
-        sock, anc = self._raw, socket.CMSG_SPACE(16)
+        while (fr := self._next_queued()) is not None:
+            out.append(fr)
+        return out
+
+    def _recv_raw(self, timeout_s: float | None) -> Frame | None:
+        """:meth:`recv` on the host-local bus: wait on the socket, then take the next deliverable frame."""
+        sock = self._raw
+        assert sock is not None
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        rlist = [sock]
+        while True:
+            fr = self._next_queued()
+            if fr is not None:
+                return fr
+            left = None
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return None
+            try:
+                select.select(rlist, [], [], left)  # microsecond timeout, as python-can's own receive
+            except (OSError, ValueError) as exc:
+                raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+
+    def _next_queued(self) -> Frame | None:
+        """The next deliverable frame already queued on the host-local socket, or None.
+
+        Dropped on the way: datagrams not addressed to this bus's group (counted in
+        :attr:`foreign_datagrams`), datagrams that are not python-can classic/FD data frames with a
+        standard ID, FD frames on a classic bus, and this bus's own echoes.
+        """
+        sock = self._raw
+        if sock is None:
+            return None
+        group = self._group
         echoes = self._echoes
         unpack = msgpack.unpackb
+        max_len = 64 if self.config.fd else 8
         while True:
             try:
-                blob, ancdata, _flags, _addr = sock.recvmsg(4096, anc)
+                blob, ancdata, flags, _addr = sock.recvmsg(4096, _ANCILLARY_BYTES)
             except (BlockingIOError, InterruptedError):
-                return out
+                return None
             except OSError as exc:
                 raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+            dst = None
+            ts = None
+            for level, kind, cdata in ancdata:
+                if level == socket.IPPROTO_IPV6 and kind == _IPV6_PKTINFO and len(cdata) >= 16:
+                    dst = cdata[:16]
+                elif level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, nsec = struct.unpack_from("@qq", cdata)
+                    ts = sec + nsec * 1e-9
+            if dst != group or flags & (socket.MSG_TRUNC | socket.MSG_CTRUNC):
+                self.foreign_datagrams += 1  # unicast to the port, another group, or no destination known
+                continue
             try:
                 d = unpack(blob, raw=False)
-                fid, data = d["arbitration_id"], bytes(d["data"])
-                if d.get("is_extended_id") or d.get("is_error_frame") or d.get("is_remote_frame"):
+                fid, data = d["arbitration_id"], d["data"]
+                if (d.get("is_extended_id") or d.get("is_error_frame") or d.get("is_remote_frame")
+                        or (d.get("is_fd") and not self.config.fd)):
                     continue
-            except (ValueError, KeyError, TypeError, msgpack.UnpackException):
-                continue  # not a python-can datagram: nothing for a CAN recorder
+            except (ValueError, KeyError, TypeError, AttributeError, msgpack.UnpackException):
+                continue  # not a python-can datagram: nothing for a CAN node
+            if fid.__class__ is not int or not 0 <= fid <= 0x7FF or not isinstance(data, bytes) \
+                    or len(data) > max_len:
+                continue
             if echoes and echoes[0] == (fid, data):
                 echoes.popleft()
                 continue
-            ts = time.time()
-            for level, kind, cdata in ancdata:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= 16:
-                    sec, nsec = struct.unpack_from("@qq", cdata)
-                    ts = sec + nsec * 1e-9
-            out.append(Frame(ts, fid, data))
+            return _frame(time.time() if ts is None else ts, fid, data)
 
     def close(self) -> None:
         """Shut the bus down (idempotent)."""
@@ -302,7 +392,11 @@ def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise TransportError(f"cannot open {config.describe()}: {exc}") from exc
     _tune_socket(bus, config)
-    return Bus(bus, config, receive_own=receive_own)
+    try:
+        return Bus(bus, config, receive_own=receive_own)
+    except TransportError:
+        bus.shutdown()
+        raise
 
 
 def _tune_socket(bus: can.BusABC, config: BusConfig, size: int = RECEIVE_BUFFER_BYTES) -> int | None:

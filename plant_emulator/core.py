@@ -53,6 +53,8 @@ class PlantConfig:
     truth_decimation: int
     driver_node_id: int = 1
     heartbeat_period_s: float = 0.02
+    #: the actuator's own physical torque limit [N m]: a command beyond it is clamped and counted
+    tau_limit_nm: float = 32.0
 
     @classmethod
     def from_profile(cls, profile: Any, driver_node_id: int = 1) -> PlantConfig:
@@ -74,7 +76,8 @@ class PlantConfig:
                    initial_spring_torque_nm=r.initial_spring_torque_nm,
                    command_timeout_s=profile.timeouts.command_s,
                    transport_delay_ticks=profile.controller.transport_delay_ticks,
-                   truth_decimation=profile.truth_decimation, driver_node_id=driver_node_id)
+                   truth_decimation=profile.truth_decimation, driver_node_id=driver_node_id,
+                   tau_limit_nm=r.tau_limit_nm)
 
 
 class PlantCore:
@@ -105,6 +108,8 @@ class PlantCore:
         self.commands_applied = 0
         self.late_cycles = 0
         self.stale_commands = 0
+        self.torque_limit_violations = 0  # commands beyond the actuator's limit (clamped when applied)
+        self.invalid_commands = 0  # Enabled=0 with a non-zero torque (applied as zero)
         self.events: list[tuple[float, str, dict[str, Any]]] = []
         self._enc_counter = AliveCounter()
         self._hb_counter = AliveCounter()
@@ -159,6 +164,16 @@ class PlantCore:
             self.stale_commands += 1
             return []
         tau = float(s["TauM"])
+        lim = self.cfg.tau_limit_nm
+        if not s["Enabled"] and tau != 0.0:
+            # a disabled driver commands exactly zero (the DBC's rule): the flag wins, the frame is counted
+            self.invalid_commands += 1
+            self.events.append((now_s, "invalid_command", {"tau_m_nm": tau, "enabled": False}))
+            tau = 0.0
+        if tau > lim or tau < -lim:
+            self.torque_limit_violations += 1
+            self.events.append((now_s, "torque_limit_violation", {"tau_m_nm": tau, "limit_nm": lim}))
+            tau = lim if tau > 0 else -lim
         self.commands_applied += 1
         self.last_command_seq = echo
         self._last_cmd_s = now_s

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from bench.protocol.observer import SessionObserver
 from bench.transport import Bus
 from plant_emulator.core import PlantCore
 from plant_emulator.errors import PlantError
@@ -45,6 +46,8 @@ class PlantLoopStats:
     commands_applied: int = 0
     command_timeouts: int = 0
     rejected_frames: int = 0
+    torque_limit_violations: int = 0  # commands beyond the actuator's limit (clamped)
+    invalid_commands: int = 0  # Enabled=0 with a non-zero torque (applied as zero)
     latencies_s: list[float] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -66,7 +69,7 @@ def _send_all(bus: Bus, out: list[tuple[int, bytes]]) -> None:
 
 
 def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
-                 clock: Callable[[], float] = time.time, max_ticks: int | None = None,
+                 clock: Callable[[], float] = time.monotonic, max_ticks: int | None = None,
                  spin: bool = False) -> PlantLoopStats:
     """Run against the wall clock until ``should_stop()`` (or ``max_ticks``).
 
@@ -125,7 +128,7 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
         t_rx = clock() - t0
         plant.integrate_to(t_rx)
         before = plant.commands_applied
-        plant.on_frame(fr.arbitration_id, fr.data, t_rx, fr.timestamp_s - t0)
+        plant.on_frame(fr.arbitration_id, fr.data, t_rx, fr.received_mono_s - t0)
         if plant.commands_applied != before:
             seq = plant.last_command_seq
             t_sent = sent_at.pop(seq, None)
@@ -141,6 +144,8 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     stats.elapsed_s = clock() - t0 - t_measure if measuring else 0.0
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
+    stats.torque_limit_violations = plant.torque_limit_violations
+    stats.invalid_commands = plant.invalid_commands
     return stats
 
 
@@ -152,6 +157,9 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     codec = plant.codec
     cmd_id = plant.command_frame_id
     sp_id = codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
+    grant_id = codec.frame_id("SessionGrant", plant.cfg.driver_node_id)
+    node = plant.cfg.driver_node_id
+    observer = SessionObserver(codec)  # counts the setpoints the driver takes (its session's stream)
     setpoints_seen = 0
     t0 = clock()
 
@@ -167,8 +175,10 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                     raise PlantError(f"lockstep tick {plant.tick}: no {what} for {stall_timeout_s:g} s")
                 continue
             t_last = clock()
-            if fr.arbitration_id == sp_id and codec.check_e2e("TorqueSetpoint", fr.data):
+            if fr.arbitration_id == sp_id and observer.valid("TorqueSetpoint", node, fr.data):
                 setpoints_seen += 1
+            elif fr.arbitration_id == grant_id:
+                observer.valid("SessionGrant", node, fr.data)
             elif fr.arbitration_id == cmd_id:
                 plant.on_frame(fr.arbitration_id, fr.data, plant.t_s)
             _send_all(bus, plant.heartbeat(clock() - t0))
@@ -190,4 +200,6 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     stats.elapsed_s = clock() - t0
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
+    stats.torque_limit_violations = plant.torque_limit_violations
+    stats.invalid_commands = plant.invalid_commands
     return stats

@@ -41,20 +41,36 @@ def flip(data: bytes, bit: int) -> bytes:
     return bytes(b)
 
 
-def recrc(name: str, data: bytes) -> bytes:
-    """A frame with a valid CRC over (possibly edited) bytes 1..7."""
+def recrc(name: str, data: bytes, session: int = 0, freshness: int = 0) -> bytes:
+    """A frame with a valid CRC over (possibly edited) bytes 1..7 (node 1, in ``session``)."""
     b = bytearray(data)
-    b[0] = CODEC.compute_crc(name, bytes(b))
+    b[0] = CODEC.compute_crc(name, bytes(b), NODE, session, freshness)
     return bytes(b)
 
 
 class Bench:
-    """Drives one DriverCore with correctly sequenced frames (alive counters and tick seq)."""
+    """Drives one DriverCore with correctly sequenced frames (alive counters and tick seq), in a session
+    opened at construction (``open_session=False``: none)."""
 
-    def __init__(self, config: DriverConfig | None = None) -> None:
+    def __init__(self, config: DriverConfig | None = None, open_session: bool = True) -> None:
         self.d = DriverCore(CODEC, config)
         self.seq = 0
-        self.c_enc = self.c_sp = self.c_ctl = self.c_par = 0
+        self.c_enc = self.c_sp = self.c_par = 0
+        self.c_ctl = 1
+        self.session = 0
+        if open_session:
+            self.open(0.0)
+
+    def open(self, t: float, tag: int = 7) -> int:
+        """Ask for a session; bind the later frames to the granted one; returns it."""
+        out = self.send(frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=NODE, session=tag), t)
+        grants = [frames.parse_session_grant(CODEC, d) for fid, d in out
+                  if fid == CODEC.frame_id("SessionGrant", NODE)]
+        assert len(grants) == 1 and grants[0].request_tag == tag
+        self.session = grants[0].session
+        self.c_sp = self.c_par = 0
+        self.c_ctl = 1
+        return self.session
 
     # frame builders (advance the counters)
     def enc_frame(self, theta: float = 0.0, seq: int | None = None) -> tuple[int, bytes]:
@@ -67,17 +83,17 @@ class Bench:
         return fid, b
 
     def sp_frame(self, tau: float, dot: float = 0.0, ddot: float = 0.0) -> tuple[int, bytes]:
-        f = frames.torque_setpoint(CODEC, tau, dot, ddot, self.c_sp % 16, node_id=NODE)
+        f = frames.torque_setpoint(CODEC, tau, dot, ddot, self.c_sp, node_id=NODE, session=self.session)
         self.c_sp += 1
         return f
 
     def ctl_frame(self, cmd: str) -> tuple[int, bytes]:
-        f = frames.driver_control(CODEC, cmd, self.c_ctl % 16, node_id=NODE)
+        f = frames.driver_control(CODEC, cmd, self.c_ctl, node_id=NODE, session=self.session)
         self.c_ctl += 1
         return f
 
     def par_frame(self, name, value: float) -> tuple[int, bytes]:
-        f = frames.param_set(CODEC, name, value, self.c_par % 16, node_id=NODE)
+        f = frames.param_set(CODEC, name, value, self.c_par, node_id=NODE, session=self.session)
         self.c_par += 1
         return f
 
@@ -259,17 +275,17 @@ def test_param_out_of_range(name, value):
     assert ack.value == pytest.approx(float(getattr(before, PARAMS[name][0])))
 
 
-def forged_param(name: str, value: float, counter: int) -> tuple[int, bytes]:
+def forged_param(name: str, value: float, counter: int, session: int) -> tuple[int, bytes]:
     """A valid ParamSet frame whose float32 Value is ``value`` (NaN/inf cannot be encoded)."""
-    fid, data = frames.param_set(CODEC, name, 1.0, counter, node_id=NODE)
+    fid, data = frames.param_set(CODEC, name, 1.0, counter, node_id=NODE, session=session)
     b = bytearray(data)
     b[4:8] = struct.pack("<f", value)
-    return fid, recrc("ParamSet", bytes(b))
+    return fid, recrc("ParamSet", bytes(b), session)
 
 
 def test_param_nan_out_of_range():
     b = Bench()
-    out = b.d.on_frame(*forged_param("EPS_INV", math.nan, 0), 0.0)
+    out = b.d.on_frame(*forged_param("EPS_INV", math.nan, 0, b.session), 0.0)
     ack = frames.parse_param_ack(CODEC, out[0][1])
     assert ack.result == "OUT_OF_RANGE"
     assert ack.value == pytest.approx(900.0)
@@ -278,7 +294,7 @@ def test_param_nan_out_of_range():
 
 def test_param_rate_cutoff_infinity_is_answered():
     b = Bench()
-    out = b.d.on_frame(*forged_param("RATE_CUTOFF", math.inf, 0), 0.0)
+    out = b.d.on_frame(*forged_param("RATE_CUTOFF", math.inf, 0, b.session), 0.0)
     ack = frames.parse_param_ack(CODEC, out[0][1])
     assert ack.result == "OUT_OF_RANGE"
     assert b.d.cfg.rate_cutoff_hz == 1000.0
@@ -533,12 +549,12 @@ def test_driver_control_wrong_target_node_ignored(cmd):
     b = Bench()
     b.sp(0.0, 1.0)
     b.enc(0.0)
-    fid, data = CODEC.encode("DriverControl", {"TargetNode": 2, "Command": cmd}, NODE, counter=0)
+    fid, data = CODEC.encode("DriverControl", {"TargetNode": 2, "Command": cmd, "Session": b.session, "Seq": 1},
+                             NODE, counter=1, session=b.session)
     assert fid == ID_CTL
     assert b.d.on_frame(fid, data, 0.0) == []
     assert (b.d.state, b.d.fault_code) == (DISABLED, "NONE")
     # the same command for this node works
-    b.c_ctl = 1
     b.ctl(0.0, cmd)
     assert b.d.state == (ENABLED if cmd == "ENABLE" else FAULT)
 
@@ -564,9 +580,10 @@ def test_valid_crc_driver_control_with_unknown_command_is_rejected():
 
 # ------------------------------------------------------------------ heartbeat / telemetry
 def test_heartbeat_state_fault_and_counters():
-    b = Bench()
+    b = Bench(open_session=False)
     out = b.d.poll(0.0)  # poll: a heartbeat when due
     assert [fid for fid, _ in out] == [ID_HB]
+    b.open(0.0)
     hb0 = frames.parse_heartbeat(CODEC, out[0][1])
     assert (hb0.state, hb0.fault_code, hb0.protocol_version) == ("DISABLED", "NONE", CODEC.protocol_version)
     assert (hb0.rejected_frames, hb0.late_cycles) == (0, 0)
@@ -635,11 +652,13 @@ def test_setpoint_beyond_tau_max_is_refused_and_counted():
             b.sp(t, 31.0)
         cmd = command_of(b.enc(t, theta=2.0 / 300.0))
         assert abs(cmd.tau_m_nm) <= 30.0
+        if b.d.state == ENABLED:
+            assert b.d._tau_d[0] == pytest.approx(2.0, abs=1e-3)  # the last valid setpoint, never 31 N m
         t += DT
     assert b.d.invalid_setpoints >= 15
     assert b.d.rejected_frames - before >= 15
     assert (b.d.state, b.d.fault_code) == ("FAULT", "SETPOINT_INVALID")
-    assert b.d._tau_d[0] == pytest.approx(2.0, abs=1e-3)  # the last valid setpoint, never 31 N m
+    assert b.d._tau_d is None  # FAULT forgets the setpoint; 31 N m was never taken
 
 
 def test_lockstep_period_answers_a_tick_only_after_its_setpoint():

@@ -54,7 +54,13 @@ def drain(rx):
 
 
 def setpoint(k: int) -> tuple[int, bytes]:
-    return frames.torque_setpoint(CODEC, 0.001 * k, 0.0, 0.0, k % 16)
+    """Setpoint k of the stream (frame count k: the low nibble on the wire, bits 4..11 in the CRC)."""
+    return frames.torque_setpoint(CODEC, 0.001 * k, 0.0, 0.0, k)
+
+
+def sp_crc_ok(data: bytes, k: int) -> bool:
+    """True if ``data`` has the CRC of setpoint number k (node 1, no session)."""
+    return len(data) == 8 and CODEC.compute_crc("TorqueSetpoint", data, 1, 0, k) == data[0]
 
 
 def stream(fb, clock, n, dt, make=setpoint, rx=None):
@@ -188,7 +194,8 @@ def test_reorder_swaps_pairs_and_the_receiver_sees_it(buses):
     assert [k_of(i.original) for i in fb.injections] == [8, 10, 12, 14]
     rcv = CODEC.e2e_receiver("TorqueSetpoint")
     verdicts = [rcv.check(setpoint(k)[1], 0.0) for k in got]
-    assert Verdict.WRONG_SEQUENCE in verdicts
+    # each pair's late first frame is behind the stream: refused, and the receiver does not go back
+    assert [k for k, v in zip(got, verdicts) if v is not Verdict.OK] == [8, 10, 12, 14]
 
 
 def test_reorder_releases_after_max_hold(buses):
@@ -229,7 +236,7 @@ def test_bit_flip_is_a_crc_mismatch(buses, bit):
     fb, got = _corrupt(buses, "bit_flip", bit=bit, seed=3)
     assert len(got) == N
     for k, f in enumerate(got):
-        ok = CODEC.check_e2e("TorqueSetpoint", f.data)
+        ok = sp_crc_ok(f.data, k)
         if k in IN:
             assert not ok and sum(bin(a ^ b).count("1") for a, b in zip(f.data, setpoint(k)[1])) == 1
         else:
@@ -259,12 +266,13 @@ def test_wrong_dlc_fails_decode(buses):
             assert CODEC.decode(f.arbitration_id, f.data).name == "TorqueSetpoint"
 
 
-def test_stale_counter_is_repeated_with_a_valid_crc(buses):
+def test_stale_counter_is_refused_with_an_otherwise_valid_crc(buses):
     fb, got = _corrupt(buses, "stale_counter")
     rcv = CODEC.e2e_receiver("TorqueSetpoint")
     verdicts = [rcv.check(f.data, 0.0) for f in got]
-    assert all(CODEC.check_e2e("TorqueSetpoint", f.data) for f in got)  # only the counter is wrong
-    assert [k for k, v in enumerate(verdicts) if v is Verdict.REPEATED] == sorted(IN)
+    # only the counter is wrong: the CRC is the one of a frame with that counter in the original's context
+    assert all(sp_crc_ok(f.data, k - (k & 0xF) + (f.data[1] & 0xF)) for k, f in enumerate(got))
+    assert [k for k, v in enumerate(verdicts) if v is not Verdict.OK] == sorted(IN) + [16]
     assert all((got[k].data[1] & 0xF) == 7 for k in IN)  # frozen at the last counter before the window
     # apart from the counter (and CRC) the payload is the original
     assert all(got[k].data[2:] == setpoint(k)[1][2:] for k in IN)
@@ -313,7 +321,7 @@ def test_out_of_range_min_on_one_signal(buses):
     fb.send(*frames.torque_setpoint(CODEC, 1.0, 2.0, 3.0, 5))
     (f,) = drain(rx)
     s = CODEC.decode(f.arbitration_id, f.data).signals
-    assert CODEC.check_e2e("TorqueSetpoint", f.data)
+    assert sp_crc_ok(f.data, 5)
     assert s["TauD"] == pytest.approx(-32.768) and s["TauDDot"] == pytest.approx(2.0) and s["TauDDdot"] == 3
 
 
@@ -405,7 +413,8 @@ def test_foreign_ids(buses):
             continue
         real.append((name, node, f))
         assert node not in (1, CODEC.node_ids["PLANT"], CODEC.node_ids["BENCH"])
-        assert not CODEC.spec(name).protected or CODEC.check_e2e(name, f.data)  # valid frames, wrong node
+        spec = CODEC.spec(name)  # valid frames (for their own node), wrong node
+        assert not spec.protected or CODEC.compute_crc(name, f.data, node, 0, f.data[1] & 0xF) == f.data[0]
     assert real and unknown
     assert {n for n, _, _ in real} == set(CODEC.messages)
 
@@ -420,7 +429,7 @@ def test_foreign_counters_count(buses):
         fb.service()
     got = drain(rx)
     assert {f.arbitration_id for f in got} == {SP.frame_id_for(3)}
-    rcv = CODEC.e2e_receiver("TorqueSetpoint")
+    rcv = CODEC.e2e_receiver("TorqueSetpoint", node_id=3)
     assert all(rcv.check(f.data, 0.0) is Verdict.OK for f in got) and len(got) == 20
 
 

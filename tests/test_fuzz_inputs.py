@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from bench.driver.core import ENABLED, PARAMS, DriverCore
 from bench.errors import ProtocolError
 from bench.profiles import load_profile
-from bench.protocol import Codec, frames
+from bench.protocol import Codec, Verdict, frames
 from plant_emulator.core import PlantConfig, PlantCore
 
 CODEC = Codec.load()
@@ -56,10 +56,11 @@ ids = st.one_of(_known_ids, st.sampled_from(sorted(ID.values())), st.integers(0,
 payloads = st.binary(min_size=0, max_size=64)
 
 
-def forged(name: str, body: bytes) -> bytes:
-    """8 bytes whose bytes 1..7 are ``body`` and byte 0 a valid profile-2 CRC: passes the E2E check."""
+def forged(name: str, body: bytes, session: int = 0, freshness: int = 0) -> bytes:
+    """8 bytes whose bytes 1..7 are ``body`` and byte 0 a valid CRC (node 1, ``session``, frame count
+    ``freshness``): passes the E2E check."""
     data = b"\x00" + body
-    return bytes((CODEC.compute_crc(name, data),)) + body
+    return bytes((CODEC.compute_crc(name, data, NODE, session, freshness),)) + body
 
 
 # ------------------------------------------------------------------ codec and parsers
@@ -76,7 +77,13 @@ def test_codec_decode_and_identify_raise_only_protocol_error(fid, data):
 
 @FUZZ
 @given(name=st.sampled_from(PROTECTED), data=payloads)
-def test_check_e2e_never_raises_on_any_payload(name, data):
+def test_e2e_checks_never_raise_on_any_payload(name, data):
+    if CODEC.messages[name].e2e_extended:
+        rx = CODEC.e2e_receiver(name)
+        assert isinstance(rx.check(data, 0.0), Verdict)
+        if len(data) != 8:
+            assert rx.check(data, 0.0).value == "CRC_ERROR"
+        return
     assert CODEC.check_e2e(name, data) in (True, False)
     if len(data) != 8:
         assert CODEC.check_e2e(name, data) is False
@@ -110,14 +117,18 @@ class DriverRig:
         self.d = DriverCore(CODEC)
         self.now = 0.0
         self.seq = 0
-        self.c = {"EncoderFeedback": 0, "TorqueSetpoint": 0, "DriverControl": 0, "ParamSet": 0}
+        self.c = {"EncoderFeedback": 0, "TorqueSetpoint": 0, "DriverControl": 1, "ParamSet": 0}
         self.last_hb_state: str | None = None
         self.commands = 0
         self.acks: list[frames.ParamAckFrame] = []
+        self.session = 0
+        out = self.d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=NODE, session=9), 0.0)
+        self.check(out)
+        assert self.session != 0
 
     def _ctr(self, name: str) -> int:
         v = self.c[name]
-        self.c[name] = (v + 1) % 16
+        self.c[name] = (v + 1) % 16 if name == "EncoderFeedback" else v + 1
         return v
 
     def feed(self, fid: int, data: bytes) -> None:
@@ -133,12 +144,12 @@ class DriverRig:
             name, node = CODEC.identify(fid)
             assert node == NODE
             if name == "Heartbeat":
-                assert CODEC.check_e2e(name, data)
+                assert CODEC.check_e2e(name, data, NODE)
                 hb = frames.parse_heartbeat(CODEC, data)
                 assert hb.protocol_version == CODEC.protocol_version
                 self.last_hb_state = hb.state
             elif name == "MotorCommand":
-                assert CODEC.check_e2e(name, data)
+                assert CODEC.check_e2e(name, data, NODE)
                 cmd = frames.parse_motor_command(CODEC, data)
                 self.commands += 1
                 assert math.isfinite(cmd.tau_m_nm)
@@ -147,8 +158,12 @@ class DriverRig:
                 if self.last_hb_state != ENABLED or d.state != ENABLED:
                     assert cmd.tau_m_nm == 0.0 and not cmd.enabled, (cmd, self.last_hb_state, d.state)
                 assert cmd.enabled == (d.state == ENABLED)
+            elif name == "SessionGrant":  # a fuzzed OPEN_SESSION was granted: follow the new session
+                assert CODEC.check_e2e(name, data, NODE)
+                self.session = frames.parse_session_grant(CODEC, data).session
+                self.c.update(TorqueSetpoint=0, DriverControl=1, ParamSet=0)
             elif name == "ParamAck":
-                assert CODEC.check_e2e(name, data)
+                assert CODEC.check_e2e(name, data, NODE, self.session)
                 self.acks.append(frames.parse_param_ack(CODEC, data))
             else:
                 assert name == "DriverTelemetry", name
@@ -158,17 +173,18 @@ class DriverRig:
     # valid frames
     def param(self, name: str, value: float) -> frames.ParamAckFrame:
         n = len(self.acks)
-        fid, data = frames.param_set(CODEC, name, 0.0, self._ctr("ParamSet"), node_id=NODE)
+        fid, data = frames.param_set(CODEC, name, 0.0, self._ctr("ParamSet"), node_id=NODE, session=self.session)
         # Value (float32, bytes 4..7) written directly: NaN and infinities reach the driver too
-        self.feed(fid, forged("ParamSet", data[1:4] + F32.pack(value)))
+        self.feed(fid, forged("ParamSet", data[1:4] + F32.pack(value), self.session))
         assert len(self.acks) == n + 1
         return self.acks[-1]
 
     def control(self, cmd: str) -> None:
-        self.feed(*frames.driver_control(CODEC, cmd, self._ctr("DriverControl"), node_id=NODE))
+        self.feed(*frames.driver_control(CODEC, cmd, self._ctr("DriverControl"), node_id=NODE, session=self.session))
 
     def setpoint(self, tau: float, dot: float = 0.0, ddot: float = 0.0) -> None:
-        self.feed(*frames.torque_setpoint(CODEC, tau, dot, ddot, self._ctr("TorqueSetpoint"), node_id=NODE))
+        self.feed(*frames.torque_setpoint(CODEC, tau, dot, ddot, self._ctr("TorqueSetpoint"), node_id=NODE,
+                                          session=self.session))
 
     def encoder(self, motor: int, joint: int, *, answered: bool = False) -> None:
         n = self.commands
@@ -194,7 +210,7 @@ driver_events = st.one_of(
     st.tuples(st.just("bitflip"), st.integers(0, 63), _counts, _counts),
     st.tuples(st.just("enc"), _counts, _counts),
     st.tuples(st.just("sp"), _tau, st.floats(-1310.72, 1310.71), st.floats(-131072, 131071)),
-    st.tuples(st.just("ctl"), st.sampled_from(["NOP", "ENABLE", "DISABLE", "CLEAR_FAULT", "ESTOP"])),
+    st.tuples(st.just("ctl"), st.sampled_from(["NOP", "ENABLE", "DISABLE", "CLEAR_FAULT", "ESTOP", "OPEN_SESSION"])),
     st.tuples(st.just("param"), _param),
     st.tuples(st.just("poll"),),
 )
@@ -224,8 +240,8 @@ def test_driver_on_random_frames_never_raises_nor_exceeds_tau_max(tau_max, extra
         kind = ev[0]
         if kind == "raw":
             r.feed(ev[1], ev[2])
-        elif kind == "forged":
-            r.feed(ID[ev[1]], forged(ev[1], ev[2]))
+        elif kind == "forged":  # random content with the CRC its stream expects next
+            r.feed(ID[ev[1]], forged(ev[1], ev[2], r.session, r.c[ev[1]]))
         elif kind == "bitflip":  # a corrupted encoder frame
             fid, data = frames.encoder_feedback(CODEC, r.seq, ev[2], ev[3], r.c["EncoderFeedback"], node_id=NODE)
             b = bytearray(data)
@@ -264,7 +280,7 @@ def test_driver_never_commands_above_tau_max_after_quantisation():
     r = DriverRig()
     ack = r.param("TAU_MAX", 1.2345)
     assert ack.result == "OK"
-    r.setpoint(30.0)
+    r.setpoint(1.2)  # far from the spring torque of the frame below (-7 N m): saturates
     r.control("ENABLE")
     fid, data = frames.encoder_feedback(CODEC, 0, 0, 1000, 0, node_id=NODE)
     (cmd_frame,) = [o for o in r.d.on_frame(fid, data, 0.0) if o[0] == ID["MotorCommand"]]
@@ -317,7 +333,7 @@ def test_plant_on_random_frames_never_raises_stays_finite_and_in_range(profile, 
             name, _node = CODEC.identify(fid)
             CODEC.decode(fid, data)
             if name in PROTECTED:
-                assert CODEC.check_e2e(name, data)
+                assert CODEC.check_e2e(name, data, fid & 0xF)
         assert all(math.isfinite(v) for v in p.x), p.x
         assert TAU_LO <= p.tau_m <= TAU_HI, p.tau_m
         assert all(TAU_LO <= tau <= TAU_HI for _tick, tau in p._pending)

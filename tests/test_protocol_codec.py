@@ -25,16 +25,17 @@ CODEC = Codec.load()
 NAMES = list(CODEC.messages)
 
 
-def crc(payload7: bytes, data_id: int) -> int:
-    """cantools' own profile-2 CRC of a frame whose bytes 1..7 are payload7."""
-    return compute_profile2_crc(b"\x00" + payload7, data_id)
+def crc(payload7: bytes, data_id: int, node: int = 1, session: int = 0, freshness: int = 0) -> int:
+    """cantools' own profile-2 CRC of a frame whose bytes 1..7 are payload7, followed by the context
+    (data id, node, session byte, freshness byte): the last context byte is profile 2's data id."""
+    return compute_profile2_crc(b"\x00" + payload7 + bytes((data_id, node, session & 0xFF)), (freshness >> 4) & 0xFF)
 
 
 # ------------------------------------------------------------------ DBC structure
 def test_dbc_loads_strict_and_structure():
     db = cantools.database.load_file(str(DBC), strict=True)
     assert sorted(n.name for n in db.nodes) == ["BENCH", "DRIVER", "PLANT"]
-    assert db.dbc.attributes["ProtocolVersion"].value == 1 == CODEC.protocol_version
+    assert db.dbc.attributes["ProtocolVersion"].value == 2 == CODEC.protocol_version
     assert CODEC.node_ids == {"BENCH": 15, "DRIVER": 1, "PLANT": 14}
     classes = set()
     for m in db.messages:
@@ -54,7 +55,7 @@ def test_dbc_loads_strict_and_structure():
     assert max(loop) < min(v for k, v in ids.items() if k not in {"EncoderFeedback", "MotorCommand"})
     assert ids["EncoderFeedback"] < ids["MotorCommand"]
     data_ids = [s.e2e_data_id for s in CODEC.messages.values() if s.protected]
-    assert len(data_ids) == len(set(data_ids)) == 7
+    assert len(data_ids) == len(set(data_ids)) == 8
     assert {n for n, s in CODEC.messages.items() if not s.protected} == {"DriverTelemetry", "PlantTruth"}
 
 
@@ -100,7 +101,7 @@ def test_vector_encoder_feedback():
     fid, data = frames.encoder_feedback(CODEC, 0x1234, 0x2ABCD, 0x01234, 5)
     assert fid == 0x011
     assert data == bytes([crc(p, 17)]) + p
-    assert data == bytes.fromhex("76 45 23 d1 bc 2a 8d 04")
+    assert data == bytes.fromhex("42 45 23 d1 bc 2a 8d 04")
     assert frames.parse_encoder_feedback(CODEC, data) == frames.EncoderFeedbackFrame(0x1234, 0x2ABCD, 0x1234, 5)
 
 
@@ -121,49 +122,66 @@ def test_vector_torque_setpoint():
     # b1 = 3 | 0x2<<4 = 0x23; b2 = 0x4D; b3 = 0x0 | 0x2<<4 = 0x20; b4 = 0xB3; b5 = 0x3F | (0x1388&3)<<6 = 0x3F;
     # b6 = 0x1388>>2 & 0xFF = 0xE2; b7 = 0x1388>>10 = 0x04.
     p = bytes([0x23, 0x4D, 0x20, 0xB3, 0x3F, 0xE2, 0x04])
-    fid, data = frames.torque_setpoint(CODEC, 1.234, -12.3, 5000.0, 3)
+    fid, data = frames.torque_setpoint(CODEC, 1.234, -12.3, 5000.0, 3, session=0x1234)
     assert fid == 0x041
-    assert data == bytes([crc(p, 65)]) + p
+    assert data == bytes([crc(p, 65, 1, 0x34, 3)]) + p
+    # frame count 0x2A3: the same low nibble on the wire, bits 4..11 (0x2A) in the CRC
+    fid, data2 = frames.torque_setpoint(CODEC, 1.234, -12.3, 5000.0, 0x2A3, session=0x1234)
+    assert data2 == bytes([crc(p, 65, 1, 0x34, 0x2A3)]) + p and data2 != data
     f = frames.parse_torque_setpoint(CODEC, data)
     assert f.tau_d_nm == pytest.approx(1.234) and f.tau_d_dot_nm_s == pytest.approx(-12.3)
     assert f.tau_d_ddot_nm_s2 == 5000.0 and f.counter == 3
 
 
 def test_vector_driver_control():
-    # TargetNode=1 @12|4, Command ESTOP=4 @16|8, counter 15: b1 = 0xF | 1<<4 = 0x1F, b2 = 0x04.
-    p = bytes([0x1F, 0x04, 0, 0, 0, 0, 0])
-    fid, data = frames.driver_control(CODEC, "ESTOP", 15)
-    assert fid == 0x031 and data == bytes([crc(p, 49)]) + p
-    assert frames.parse_driver_control(CODEC, data) == frames.DriverControlFrame("ESTOP", 1, 15)
-    # node 3: the ID's low nibble and TargetNode both 3
-    fid, data = frames.driver_control(CODEC, 1, 2, node_id=3)
-    p = bytes([0x32, 0x01, 0, 0, 0, 0, 0])
-    assert fid == 0x033 and data == bytes([crc(p, 49)]) + p
+    # TargetNode=1 @12|4, Command ESTOP=4 @16|8, Session 0xBEEF @24|16, Seq 0x12345F @40|24:
+    # b1 = counter (Seq & 0xF = 0xF) | 1<<4 = 0x1F, b2 = 0x04, b3..4 = EF BE, b5..7 = 5F 34 12.
+    p = bytes([0x1F, 0x04, 0xEF, 0xBE, 0x5F, 0x34, 0x12])
+    fid, data = frames.driver_control(CODEC, "ESTOP", 0x12345F, session=0xBEEF)
+    assert fid == 0x031 and data == bytes([crc(p, 49, 1, 0xEF)]) + p
+    assert frames.parse_driver_control(CODEC, data) == frames.DriverControlFrame("ESTOP", 1, 15, 0xBEEF, 0x12345F)
+    # node 3: the ID's low nibble and TargetNode both 3 (and the node is in the CRC context)
+    fid, data = frames.driver_control(CODEC, 1, 2, node_id=3, session=0x0101)
+    p = bytes([0x32, 0x01, 0x01, 0x01, 0x02, 0, 0])
+    assert fid == 0x033 and data == bytes([crc(p, 49, 3, 0x01)]) + p
+    # OPEN_SESSION: Session carries the request tag, the CRC context no session (the driver has none to give yet)
+    fid, data = frames.driver_control(CODEC, "OPEN_SESSION", 0, session=0x0777)
+    p = bytes([0x10, 0x05, 0x77, 0x07, 0, 0, 0])
+    assert data == bytes([crc(p, 49, 1, 0)]) + p
 
 
 def test_vector_param_set_and_ack():
-    # ParamSet: ParamId TAU_MAX=2 @16|8, Value 1.5f = 0x3FC00000 @32|32 (LE 00 00 C0 3F), counter 0.
-    p = bytes([0x00, 0x02, 0x00, 0x00, 0x00, 0xC0, 0x3F])
-    fid, data = frames.param_set(CODEC, "TAU_MAX", 1.5, 0)
-    assert fid == 0x601 and data == bytes([crc(p, 97)]) + p
-    assert frames.parse_param_set(CODEC, data) == frames.ParamSetFrame(2, "TAU_MAX", 1.5, 0)
+    # ParamSet: ParamId TAU_MAX=2 @16|8, SeqHigh @24|8, Value 1.5f = 0x3FC00000 @32|32 (LE 00 00 C0 3F);
+    # seq 0x2A5: counter 5, SeqHigh 0x2A.
+    p = bytes([0x05, 0x02, 0x2A, 0x00, 0x00, 0xC0, 0x3F])
+    fid, data = frames.param_set(CODEC, "TAU_MAX", 1.5, 0x2A5, session=0x0102)
+    assert fid == 0x601 and data == bytes([crc(p, 97, 1, 0x02)]) + p
+    assert frames.parse_param_set(CODEC, data) == frames.ParamSetFrame(2, "TAU_MAX", 1.5, 5, 0x2A5)
     # ParamAck: EPS_INV=1 @16|8, Result NOT_DISABLED=2 @24|8, 1100.0f: exp 127+10=0x89,
     # mantissa 0.07421875*2^23=0x098000 -> 0x44898000 (LE 00 80 89 44), counter 7.
     p = bytes([0x07, 0x01, 0x02, 0x00, 0x80, 0x89, 0x44])
-    fid, data = frames.param_ack(CODEC, "EPS_INV", "NOT_DISABLED", 1100.0, 7)
-    assert fid == 0x611 and data == bytes([crc(p, 113)]) + p
+    fid, data = frames.param_ack(CODEC, "EPS_INV", "NOT_DISABLED", 1100.0, 7, session=0x0102)
+    assert fid == 0x611 and data == bytes([crc(p, 113, 1, 0x02)]) + p
     assert frames.parse_param_ack(CODEC, data) == frames.ParamAckFrame(1, "EPS_INV", "NOT_DISABLED", 1100.0, 7)
 
 
 def test_vector_heartbeat():
-    # PLANT node 14 -> 0x70E. State RUNNING=3 @12|4, FaultCode NONE @16|8, ProtocolVersion 1 @24|8,
+    # PLANT node 14 -> 0x70E. State RUNNING=3 @12|4, FaultCode NONE @16|8, ProtocolVersion 2 @24|8,
     # RejectedFrames 0x0102 @32|16, LateCycles 70000 saturates to 0xFFFF @48|16, counter 9: b1 = 0x39.
-    p = bytes([0x39, 0x00, 0x01, 0x02, 0x01, 0xFF, 0xFF])
+    p = bytes([0x39, 0x00, 0x02, 0x02, 0x01, 0xFF, 0xFF])
     fid, data = frames.heartbeat(CODEC, 14, "RUNNING", "NONE", 9, rejected_frames=0x0102, late_cycles=70000)
-    assert fid == 0x70E and data == bytes([crc(p, 129)]) + p
+    assert fid == 0x70E and data == bytes([crc(p, 129, 14)]) + p
     name, node, f = frames.parse(CODEC, fid, data)
     assert (name, node) == ("Heartbeat", 14)
-    assert f == frames.HeartbeatFrame("RUNNING", "NONE", 1, 0x0102, 0xFFFF, 9)
+    assert f == frames.HeartbeatFrame("RUNNING", "NONE", 2, 0x0102, 0xFFFF, 9)
+
+
+def test_vector_session_grant():
+    # Session 0x5EA1 @16|16, RequestTag 0x0777 @32|16, counter 2; CRC context without a session.
+    p = bytes([0x02, 0xA1, 0x5E, 0x77, 0x07, 0, 0])
+    fid, data = frames.session_grant(CODEC, 0x5EA1, 0x0777, 2)
+    assert fid == 0x621 and data == bytes([crc(p, 99)]) + p
+    assert frames.parse_session_grant(CODEC, data) == frames.SessionGrantFrame(0x5EA1, 0x0777, 2)
 
 
 def test_vector_driver_telemetry_and_plant_truth():
@@ -235,10 +253,12 @@ def test_fast_decode_equals_cantools_on_random_bytes(name, payload):
 def test_counter_fills_alive_counter_and_cantools_crc(name, data, counter):
     sig = data.draw(raw_signals(name))
     del sig["CRC"], sig["AliveCounter"]
-    _, b = CODEC.encode(name, sig, counter=counter)
+    spec = CODEC.messages[name]
+    _, b = CODEC.encode(name, sig, counter=counter, session=0x0203)
     assert b[1] & 0x0F == counter
-    assert b[0] == compute_profile2_crc(b, CODEC.data_id(name))
-    assert CODEC.check_e2e(name, b)
+    assert b[0] == crc(b[1:], CODEC.data_id(name), 1, 0x03 if spec.e2e_session else 0)
+    if not spec.e2e_extended:
+        assert CODEC.check_e2e(name, b, 1, 0x0203)
     ref = CODEC.reference_encode(name, dict(sig, AliveCounter=counter, CRC=b[0]))
     assert ref == b
 
@@ -354,9 +374,11 @@ def test_wrong_length_unknown_id_and_bad_inputs():
         CODEC.encode("TorqueSetpoint", sig)
     with pytest.raises(ProtocolError, match="AliveCounter are filled from counter="):
         CODEC.encode("TorqueSetpoint", dict(sig, AliveCounter=1), counter=1)
-    for ctr in (16, -1, 1.0):
+    for ctr in (-1, 1.0):
         with pytest.raises(ProtocolError, match="alive counter must be an int in 0..15"):
             CODEC.encode("TorqueSetpoint", sig, counter=ctr)
+    with pytest.raises(ProtocolError, match="alive counter must be an int in 0..15, got 16"):
+        CODEC.encode("EncoderFeedback", {"Seq": 0, "MotorCounts": 0, "JointCounts": 0}, counter=16)
     with pytest.raises(ProtocolError, match="TauD: got the string .1. but the signal has no value table"):
         CODEC.encode("TorqueSetpoint", dict(sig, TauD="1"), counter=0)
     with pytest.raises(ProtocolError, match="'FLY' is not in the value table"):
@@ -366,15 +388,15 @@ def test_wrong_length_unknown_id_and_bad_inputs():
 
 
 def test_decode_rejects_values_outside_value_table():
-    # Command raw 9 is not in the value table (DBC range 0..4)
+    # Command raw 9 is not in the value table (DBC range 0..5)
     fid, b = frames.driver_control(CODEC, "NOP", 0)
     forged = bytearray(b)
     forged[2] = 9
     with pytest.raises(ProtocolError, match=r"DriverControl \(0x031\): signal Command raw value 9"):
         CODEC.decode(fid, bytes(forged))
     # ParamId has the full 0..255 range so the driver can answer UNKNOWN_PARAM
-    _, b = CODEC.encode("ParamSet", {"ParamId": 200, "Value": 1.0}, counter=0)
-    assert frames.parse_param_set(CODEC, b) == frames.ParamSetFrame(200, None, 1.0, 0)
+    _, b = CODEC.encode("ParamSet", {"ParamId": 200, "Value": 1.0, "SeqHigh": 0}, counter=0)
+    assert frames.parse_param_set(CODEC, b) == frames.ParamSetFrame(200, None, 1.0, 0, 0)
 
 
 # ------------------------------------------------------------------ node ids
@@ -383,7 +405,8 @@ def test_node_id_mapping():
     _, b1 = CODEC.encode("TorqueSetpoint", sig, counter=1)
     for node in range(16):
         fid, b = CODEC.encode("TorqueSetpoint", sig, node_id=node, counter=1)
-        assert fid == 0x040 | node and b == b1
+        # the same signals; the CRC differs: the node is part of its context
+        assert fid == 0x040 | node and b[1:] == b1[1:] and (b[0] == b1[0]) == (node == 1)
         d = CODEC.decode(fid, b)
         assert (d.name, d.node_id) == ("TorqueSetpoint", node)
         assert CODEC.frame_id("TorqueSetpoint", node) == fid

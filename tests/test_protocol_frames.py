@@ -67,13 +67,13 @@ def test_plant_truth_wraps_angle():
 
 
 def test_enum_fields_and_labels():
-    for cmd in ("NOP", "ENABLE", "DISABLE", "CLEAR_FAULT", "ESTOP"):
+    for cmd in ("NOP", "ENABLE", "DISABLE", "CLEAR_FAULT", "ESTOP", "OPEN_SESSION"):
         assert frames.parse_driver_control(CODEC, frames.driver_control(CODEC, cmd, 0)[1]).command == cmd
     assert CODEC.choice_value("DriverControl", "Command", "ESTOP") == 4
     assert CODEC.choices("ParamAck", "Result") == {0: "OK", 1: "OUT_OF_RANGE", 2: "NOT_DISABLED",
                                                    3: "UNKNOWN_PARAM", 4: "BAD_FRAME"}
     hb = frames.parse_heartbeat(CODEC, frames.heartbeat(CODEC, 1, "FAULT", "ENCODER_TIMEOUT", 3)[1])
-    assert (hb.state, hb.fault_code, hb.protocol_version) == ("FAULT", "ENCODER_TIMEOUT", 1)
+    assert (hb.state, hb.fault_code, hb.protocol_version) == ("FAULT", "ENCODER_TIMEOUT", CODEC.protocol_version)
     with pytest.raises(ProtocolError, match="unknown ID"):
         frames.parse(CODEC, 0x7F1, bytes(8))
 

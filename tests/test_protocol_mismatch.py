@@ -61,11 +61,20 @@ class FakeDriver(threading.Thread):
                 fr = self.bus.recv(0.02)  # the heartbeat period; also listens
                 while fr is not None:
                     self.heard.append((fr.arbitration_id, fr.data))
+                    self._grant(fr)
                     fr = self.bus.recv(0.0)
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
         finally:
             self.bus.close()
+
+    def _grant(self, fr) -> None:
+        """Answer OPEN_SESSION as a driver does (so the bench goes on to its ParamSets)."""
+        if fr.arbitration_id != ID_CTL or len(fr.data) != 8:
+            return
+        ctl = frames.parse_driver_control(CODEC, fr.data)
+        if ctl.command == "OPEN_SESSION":
+            self.bus.send(*frames.session_grant(CODEC, 0x0101, ctl.session, 0))
 
     def __enter__(self) -> FakeDriver:
         self.start()
@@ -178,7 +187,7 @@ def _other_dbc() -> str:
     new = (0x12 << 4) | 1
     assert new not in {s.frame_id for s in CODEC.messages.values()}
     text = re.sub(rf"\b{old}\b", str(new), text)
-    text = text.replace('VERSION "sea_bench protocol 1"', 'VERSION "sea_bench protocol 1 (moved truth)"')
+    text = text.replace('VERSION "sea_bench protocol 2"', 'VERSION "sea_bench protocol 2 (moved truth)"')
     assert text != CODEC.dbc_text
     return text
 
@@ -209,7 +218,7 @@ def test_recording_with_other_dbc_is_judged_with_its_own_dbc(tmp_path):
 
 
 @pytest.mark.parametrize("text", ["this is not a DBC", 'VERSION "x"\nBO_ 17 Broken: 8 PLANT\n SG_ X : 0|99@1+ (1,0) [0|1] "" A\n',
-                                  CODEC.dbc_text.replace('BA_ "ProtocolVersion" 1;', "")])
+                                  CODEC.dbc_text.replace('BA_ "ProtocolVersion" 2;', "")])
 def test_broken_dbc_text_is_refused_naming_its_source(text):
     with pytest.raises(ProtocolError) as err:
         Codec.from_string(text, source="/some/where/broken.dbc")

@@ -80,7 +80,7 @@ def test_recording_has_raw_and_decoded_topics_with_json_schemas(step_runs):
             counts[ch.topic] = counts.get(ch.topic, 0) + 1
             if ch.topic == "/can/EncoderFeedback":
                 assert set(obj) >= {"Seq", "MotorCounts", "JointCounts", "node_id"}
-    expected = {"EncoderFeedback", "MotorCommand", "TorqueSetpoint", "DriverControl", "ParamSet", "ParamAck",
+    expected = {"EncoderFeedback", "MotorCommand", "TorqueSetpoint", "DriverControl", "ParamSet", "ParamAck", "SessionGrant",
                 "Heartbeat", "PlantTruth", "DriverTelemetry"}
     assert {t for t in channels if t.startswith("/can/") and t != RAW_TOPIC} == {f"/can/{n}" for n in expected}
     for name in expected:

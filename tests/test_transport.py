@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import select
+import socket
+import time
 
+import can
 import pytest
 
 from bench.errors import ConfigError
@@ -169,3 +173,80 @@ def test_virtual_interface_buses_exchange_frames():
         got = rx.recv(2.0)
         assert got is not None and (got.arbitration_id, got.data) == (fid, data)
         assert tx.recv(0.05) is None  # virtual does not echo to the sender by default
+
+
+# ------------------------------------------------------------------ only the group is heard (issue 12, item 4)
+def _python_can_datagram(fid: int, data: bytes) -> bytes:
+    """A datagram in python-can's udp_multicast wire format, packed by python-can's own sender code."""
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    return pack_message(can.Message(arbitration_id=fid, data=data, is_extended_id=False, is_fd=False))
+
+
+def _unicast(port: int, blob: bytes) -> None:
+    """Send ``blob`` by unicast to ``port`` on 127.0.0.1 and on ::1 (loopback only)."""
+    for family, addr in ((socket.AF_INET, "127.0.0.1"), (socket.AF_INET6, "::1")):
+        with socket.socket(family, socket.SOCK_DGRAM) as s:
+            s.sendto(blob, (addr, port))
+
+
+@pytest.mark.parametrize("path", ["recv", "drain"])
+def test_host_local_bus_ignores_unicast_to_its_port(path):
+    """A python-can-format ENABLE sent by unicast to the bus port (loopback v4 and v6) is never delivered;
+    a genuine frame sent on the group right after it is (the positive control the test waits for)."""
+    cfg = resolve_bus_config()
+    forged = frames.driver_control(CODEC, "ENABLE", 1, node_id=1)
+    genuine = _enc_frame(5)
+    # one socket on the port (receive_own: the bus hears its own group frame): with two, SO_REUSEPORT
+    # would hand each unicast datagram to only one of them
+    with open_bus(cfg, receive_own=True) as bus:
+        _unicast(cfg.port, _python_can_datagram(*forged))
+        bus.send(*genuine)
+        got = []
+        deadline = time.monotonic() + 5.0
+        while genuine not in got and time.monotonic() < deadline:
+            if path == "recv":
+                fr = bus.recv(0.5)
+                got += [] if fr is None else [(fr.arbitration_id, fr.data)]
+            else:
+                select.select([bus._raw], [], [], 0.5)
+                got += [(fr.arbitration_id, fr.data) for fr in bus.drain()]
+        assert genuine in got, "the genuine group frame never arrived (positive control)"
+        assert forged not in got, "a unicast datagram to the bus port was delivered as a bus frame"
+        assert got == [genuine]
+        assert bus.foreign_datagrams == 2  # the IPv4 and the IPv6 one, counted and dropped
+
+
+def test_host_local_bus_still_drops_its_own_echoes():
+    cfg = resolve_bus_config()
+    a_fid, a_data = _enc_frame(1)
+    b_fid, b_data = _enc_frame(2)
+    with open_bus(cfg) as tx, open_bus(cfg) as rx:
+        tx.send(a_fid, a_data)
+        got = rx.recv(5.0)
+        assert got is not None and (got.arbitration_id, got.data) == (a_fid, a_data)
+        # the echo reached tx in the same delivery as rx's copy: recv() drops it and finds nothing else
+        assert tx.recv(0.0) is None
+        tx.send(b_fid, b_data)
+        got = rx.recv(5.0)
+        assert got is not None and (got.arbitration_id, got.data) == (b_fid, b_data)
+        assert tx.drain() == []
+        assert tx.foreign_datagrams == 0 and rx.foreign_datagrams == 0
+
+
+@pytest.mark.parametrize("kind", ["host-local", "virtual"])
+def test_frames_carry_a_monotonic_receive_time(kind, monkeypatch):
+    """``received_mono_s`` is on ``time.monotonic`` between send and receive, even when the wall clock
+    steps back 10 s while the frame waits (a step back is no queueing time, never a time in the future)."""
+    cfg = resolve_bus_config() if kind == "host-local" else resolve_bus_config("virtual", "sea_bench_test_mono")
+    fid, data = _enc_frame(4)
+    real_time = time.time
+    with open_bus(cfg) as tx, open_bus(cfg) as rx:
+        wall_before, before = real_time(), time.monotonic()
+        tx.send(fid, data)
+        monkeypatch.setattr(time, "time", lambda: real_time() - 10.0)
+        got = rx.recv(5.0)
+        after, wall_after = time.monotonic(), real_time()
+    assert got is not None and (got.arbitration_id, got.data) == (fid, data)
+    assert before <= got.received_mono_s <= after
+    assert wall_before <= got.timestamp_s <= wall_after  # the wall stamp stays the wall stamp (recordings)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -37,6 +38,9 @@ def drive(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log state changes to stderr")] = False,
     faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the driver's faults on its send path")] = None,
     fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
+    first_session: Annotated[int | None, typer.Option(
+        help="first session value to grant, 1..65535 (default: random, as a real driver after boot; "
+             "fixed for deterministic lockstep runs)")] = None,
 ) -> None:
     """Run the motor driver: RES-CLF QP torque control on encoder frames and setpoints from the bus.
 
@@ -61,9 +65,13 @@ def drive(
     pin_to_cpu(cpu)
     if spin:
         lower_priority()  # a busy-polling loop must yield the CPU to anything else that wakes up
+    if first_session is not None and not 1 <= first_session <= 0xFFFF:
+        raise ConfigError(f"first session {first_session} out of range 1..65535", field="--first-session")
+    if first_session is None:
+        first_session = int.from_bytes(os.urandom(2), "little") or 1
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
-    core = DriverCore(codec, DriverConfig(node_id=node_id, control_rate_hz=rate_hz))
+    core = DriverCore(codec, DriverConfig(node_id=node_id, control_rate_hz=rate_hz, first_session=first_session))
     with open_bus(cfg) as raw_bus:
         bus = wrap_child_bus(raw_bus, faults, node="driver", codec=codec, driver_node_id=node_id)
         if verbose:

@@ -9,6 +9,19 @@ CLEAR_FAULT that is refused while its cause is still present. Outside ENABLED th
 exactly zero torque, but it still answers every valid encoder frame (so the plant's command watchdog
 sees a live driver) and keeps its rate estimator running.
 
+Sessions (docs/architecture.md, "Safety rules"): the bench asks for a session with DriverControl
+OPEN_SESSION (refused while ENABLED) and the driver grants a new one (SessionGrant); its value is bound
+into the CRC of every setpoint, parameter and control frame, so no frame of another session or node
+is ever taken. In a session:
+- ESTOP and DISABLE are honoured whenever they are genuine for this node (valid CRC, this session or
+  no session), whatever their sequence number: a request for less energy never waits for order;
+- ENABLE and CLEAR_FAULT need a sequence number above every one accepted in the session (a replay
+  never raises the energy), ParamSet likewise (12-bit sequence);
+- a setpoint is used only if it is the next of the session's stream (12 freshness bits in the CRC);
+- ENABLE never resumes an old tau_d: without a setpoint within the setpoint timeout before it, the
+  driver commands zero torque until a fresh one arrives (and faults SETPOINT_TIMEOUT if none does);
+  DISABLE, FAULT and a new session forget the setpoint.
+
 Watchdogs are fed only by frames that pass the AUTOSAR E2E check (CRC, alive counter) and, for
 encoder frames, a strictly advancing tick sequence:
 - setpoint: ENABLED and no valid setpoint for ``setpoint_timeout_s`` -> FAULT SETPOINT_TIMEOUT
@@ -26,7 +39,7 @@ from typing import Any
 
 from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
 from bench.errors import ConfigError, ProtocolError
-from bench.protocol import AliveCounter, Codec, Verdict, frames
+from bench.protocol import AliveCounter, Codec, FrameCounter, Verdict, frames
 
 Out = list[tuple[int, bytes]]
 
@@ -56,6 +69,10 @@ class DriverConfig:
     Q: tuple[float, float, float] = (1.0, 0.0, 1.0)  # CLF weight (Q11, Q12, Q22); identity: eq. (45)
     #: lockstep: ticks per setpoint; tick n is answered only once setpoint n // m has arrived (0: off)
     lockstep_period_ticks: int = 0
+    #: the first session this driver grants (then +1 per OPEN_SESSION, never 0 in the low byte); a real
+    #: driver starts at a random value on every boot (the driver process does), so a frame recorded
+    #: before a reboot does not match; offline and lockstep runs use this fixed one (deterministic)
+    first_session: int = 0x5EA1
 
 
 IDENTITY_Q = (1.0, 0.0, 1.0)
@@ -65,19 +82,25 @@ def _q_matrix(q: tuple[float, float, float]) -> list[list[float]]:
     return [[q[0], q[1]], [q[1], q[2]]]
 
 
-#: ParamSet id name -> (config field, min, max, kind). Ranges are inclusive.
-PARAMS: dict[str, tuple[str, float, float, type]] = {
+#: Longest watchdog a driver accepts: past it a lost stream keeps an old torque for too long.
+MAX_TIMEOUT_S = 2.0
+#: Largest E2E counter jump accepted as "frames lost": 3 lost frames in a row at most, not a gap the
+#: sequence check no longer sees (with 15, any counter but a repeat would pass).
+MAX_E2E_DELTA = 3
+
+#: ParamSet id name -> (config field, min, max, kind). Ranges are inclusive; kind "pow2": an int power of 2.
+PARAMS: dict[str, tuple[str, float, float, Any]] = {
     "EPS_INV": ("eps_inv", 1.0, 1e5, float),
     "TAU_MAX": ("tau_max", 1e-3, 32.0, float),
     "MODEL_J": ("J_kgm2", 1e-6, 10.0, float),
     "MODEL_B": ("b_nms", 1e-6, 1e3, float),
     "MODEL_K": ("k_nm_per_rad", 1e-3, 1e6, float),
-    "SETPOINT_TIMEOUT": ("setpoint_timeout_s", 1e-4, 10.0, float),
-    "ENCODER_TIMEOUT": ("encoder_timeout_s", 1e-4, 10.0, float),
+    "SETPOINT_TIMEOUT": ("setpoint_timeout_s", 1e-4, MAX_TIMEOUT_S, float),
+    "ENCODER_TIMEOUT": ("encoder_timeout_s", 1e-4, MAX_TIMEOUT_S, float),
     "FEEDFORWARD": ("feedforward", 0, 1, bool),
     "RATE_CUTOFF": ("rate_cutoff_hz", 1.0, 3.4e38, float),  # about 3e38: no low-pass (plain difference)
-    "COUNTS_PER_REV": ("counts_per_rev", 256, 2**18, int),
-    "E2E_MAX_DELTA": ("e2e_max_delta", 1, 15, int),
+    "COUNTS_PER_REV": ("counts_per_rev", 2**10, 2**18, "pow2"),  # real absolute encoders: 10..18 bit
+    "E2E_MAX_DELTA": ("e2e_max_delta", 1, MAX_E2E_DELTA, int),
     "TELEMETRY_DECIMATION": ("telemetry_decimation", 1, 100000, int),
     "LOCKSTEP_PERIOD": ("lockstep_period_ticks", 0, 100000, int),
     "Q11": ("Q", 1e-6, 1e6, float),
@@ -113,7 +136,16 @@ def check_param(name: str, value: float) -> Any | None:
         return None if value not in (0.0, 1.0) else bool(value)
     if kind is int:
         return int(value) if value == int(value) else None
+    if kind == "pow2":
+        n = int(value)
+        return n if n == value and n & (n - 1) == 0 else None
     return float(value)
+
+
+def _valid_session(s: int) -> int:
+    """``s`` modulo 2^16, moved on to the next value whose low byte is not 0 (0: "no session")."""
+    s &= 0xFFFF
+    return s if s & 0xFF else (s + 1) & 0xFFFF
 
 
 class DriverCore:
@@ -131,6 +163,12 @@ class DriverCore:
         self.decode_errors = 0
         self.bad_sequence = 0
         self.invalid_setpoints = 0
+        self.control_rejected = 0  # DriverControl frames refused (CRC, node, session, sequence)
+        self.param_rejected = 0  # ParamSet frames refused (CRC, session, sequence)
+        self.session = 0  # 0: no session granted yet
+        self._next_session = _valid_session(self.cfg.first_session)
+        self._ctl_seq = 0  # highest DriverControl Seq accepted in the session
+        self._param_seq = -1  # highest ParamSet seq accepted in the session
         self._ticks = 0  # encoder ticks since start (unwrapped Seq)
         self._valid_setpoints = 0
         self._held: tuple[Any, int, int, float] | None = None  # lockstep: encoder frame waiting for its setpoint
@@ -142,7 +180,8 @@ class DriverCore:
         self._last_setpoint_s: float | None = None
         self._last_encoder_s: float | None = None
         self._last_seq: int | None = None
-        self._tau_d = (0.0, 0.0, 0.0)
+        self._grant_counter = AliveCounter()
+        self._tau_d: tuple[float, float, float] | None = None  # None: no usable setpoint (command zero)
         self._telemetry_count = 0
         self._ids = ids = {name: codec.frame_id(name, self.node_id) for name in
                ("EncoderFeedback", "TorqueSetpoint", "DriverControl", "ParamSet")}
@@ -171,9 +210,7 @@ class DriverCore:
             mk = self.codec.e2e_receiver
             self.rx = {
                 "EncoderFeedback": mk("EncoderFeedback", node_id=self.node_id),
-                "TorqueSetpoint": mk("TorqueSetpoint", node_id=self.node_id),
-                "DriverControl": mk("DriverControl", node_id=self.node_id),
-                "ParamSet": mk("ParamSet", node_id=self.node_id),
+                "TorqueSetpoint": mk("TorqueSetpoint", node_id=self.node_id, session=self.session),
             }
         for r in self.rx.values():
             r.max_delta = c.e2e_max_delta
@@ -183,9 +220,9 @@ class DriverCore:
 
     @property
     def rejected_frames(self) -> int:
-        """Frames refused: failed E2E checks, bad tick sequence, undecodable payloads."""
+        """Frames refused: failed E2E checks, bad tick sequence, undecodable payloads, wrong session."""
         return (sum(r.rejected for r in self.rx.values()) + self.bad_sequence + self.decode_errors
-                + self.invalid_setpoints)
+                + self.invalid_setpoints + self.control_rejected + self.param_rejected)
 
     def _event(self, now_s: float, kind: str, **detail: Any) -> None:
         self.events.append((now_s, kind, detail))
@@ -196,6 +233,7 @@ class DriverCore:
             self._event(now_s, "fault", code=code, previous=self.state)
         self.state = FAULT
         self.fault_code = code
+        self._tau_d = None
 
     # ---------------------------------------------------------------- frame handling
     def on_frame(self, arbitration_id: int, data: bytes, now_s: float, received_s: float | None = None) -> Out:
@@ -262,19 +300,24 @@ class DriverCore:
         c = self.cfg
         theta = theta_delta_from_counts(s["MotorCounts"], s["JointCounts"], c.counts_per_rev)
         rate = self.estimator.update(theta, step)  # step > 1: ticks the plant skipped or frames lost
-        tau_d, tau_d_dot, tau_d_ddot = self._tau_d
+        sp = self._tau_d
+        tau_d, tau_d_dot, tau_d_ddot = sp if sp is not None else (0.0, 0.0, 0.0)
         if not c.feedforward:
             tau_d_dot = tau_d_ddot = 0.0
         res = self.qp.solve(theta, rate, tau_d, tau_d_dot, tau_d_ddot)
         enabled = self.state == ENABLED
-        tau_m = res.tau_m if enabled else 0.0
+        if sp is None:  # no setpoint of this session since enabling: hold zero torque
+            tau_m, active, saturated = 0.0, False, False
+        else:
+            tau_m = res.tau_m if enabled else 0.0
+            active, saturated = enabled and res.active, enabled and res.saturated
         lim = self._tau_limit
         if tau_m > lim:
             tau_m = lim
         elif tau_m < -lim:
             tau_m = -lim
         out = [frames.motor_command(self.codec, tau_m, seq, self._cmd_counter.next(),
-                                    active=enabled and res.active, saturated=enabled and res.saturated,
+                                    active=active, saturated=saturated,
                                     enabled=enabled, node_id=self.node_id)]
         self._telemetry_count += 1
         if self._telemetry_count >= c.telemetry_decimation:
@@ -285,6 +328,9 @@ class DriverCore:
         return out
 
     def _on_setpoint(self, data: bytes, now_s: float, received_s: float | None) -> Out:
+        if self.session == 0:  # no session: nothing to check a setpoint against
+            self.control_rejected += 1
+            return []
         if self.rx["TorqueSetpoint"].check(data, now_s, received_s) is not Verdict.OK:
             return []
         s = self.codec.decode(self._ids["TorqueSetpoint"], data).signals
@@ -304,27 +350,48 @@ class DriverCore:
         return []
 
     def _on_control(self, data: bytes, now_s: float, received_s: float | None) -> Out:
-        if self.rx["DriverControl"].check(data, now_s, received_s) is not Verdict.OK:
+        if len(data) != 8:
+            self.control_rejected += 1
             return []
         try:
             f = frames.parse_driver_control(self.codec, data)
-        except ProtocolError:  # valid CRC but a Command outside the value table
+        except ProtocolError:  # a Command outside the value table (or a corrupt frame)
             self.decode_errors += 1
             return []
-        if f.target_node != self.node_id:
-            self.bad_sequence += 1
+        opening = f.command == "OPEN_SESSION"
+        if (not self.codec.check_e2e("DriverControl", data, self.node_id, 0 if opening else f.session)
+                or f.target_node != self.node_id):
+            self.control_rejected += 1
             return []
         cmd = f.command
-        if cmd == "ESTOP":
-            self.fault(now_s, "ESTOP")
-        elif cmd == "DISABLE":
-            if self.state == ENABLED:
+        if opening:
+            return self._open_session(f.session, now_s)
+        if cmd in ("ESTOP", "DISABLE"):
+            # less energy: honoured whenever genuine for this node, in this session or in none
+            if f.session not in (0, self.session):
+                self.control_rejected += 1
+                return []
+            if f.session:
+                self._ctl_seq = max(self._ctl_seq, f.seq)
+            if cmd == "ESTOP":
+                self.fault(now_s, "ESTOP")
+            elif self.state == ENABLED:
                 self.state = DISABLED
+                self._tau_d = None
                 self._event(now_s, "disabled")
-        elif cmd == "ENABLE":
+            return self._heartbeat(now_s)
+        if self.session == 0 or f.session != self.session or f.seq <= self._ctl_seq:
+            # another session's frame, or one this session already sent (a replay): never raises energy
+            self.control_rejected += 1
+            self._event(now_s, "control_refused", command=cmd, session=f.session, seq=f.seq)
+            return []
+        self._ctl_seq = f.seq
+        if cmd == "ENABLE":
             if self.state == DISABLED:
                 self.state = ENABLED
-                self._last_setpoint_s = self._last_setpoint_s if self._setpoint_fresh(now_s) else now_s
+                if not self._setpoint_fresh(now_s):
+                    self._tau_d = None  # zero torque until a setpoint arrives; the watchdog starts now
+                    self._last_setpoint_s = now_s
                 self._last_encoder_s = self._last_encoder_s if self._encoder_fresh(now_s) else now_s
                 self._event(now_s, "enabled")
             else:
@@ -340,23 +407,50 @@ class DriverCore:
                 self.state, self.fault_code = DISABLED, "NONE"
         return self._heartbeat(now_s)
 
+    def _open_session(self, request_tag: int, now_s: float) -> Out:
+        """A new session (not while ENABLED): new CRC context, sequences from the start, no setpoint."""
+        if self.state == ENABLED:
+            self.control_rejected += 1
+            self._event(now_s, "session_refused", state=self.state)
+            return self._heartbeat(now_s)
+        s = self.session = self._next_session
+        self._next_session = _valid_session(s + 1)
+        self._ctl_seq, self._param_seq = 0, -1
+        self.rx["TorqueSetpoint"].reset(s)
+        self.rx["EncoderFeedback"].reset()  # the plant may have restarted meanwhile
+        self._last_seq = None
+        self._ticks = self._valid_setpoints = 0
+        self._held = None
+        self._tau_d = None
+        self._last_setpoint_s = self._last_invalid_setpoint_s = None
+        self._event(now_s, "session_opened", session=s, request_tag=request_tag)
+        return [frames.session_grant(self.codec, s, request_tag, self._grant_counter.next(), node_id=self.node_id),
+                *self._heartbeat(now_s)]
+
     def _on_param(self, data: bytes, now_s: float, received_s: float | None) -> Out:
-        verdict = self.rx["ParamSet"].check(data, now_s, received_s)
+        if len(data) != 8:
+            self.param_rejected += 1
+            return []
         try:
             f = frames.parse_param_set(self.codec, data)
         except ProtocolError:
             self.decode_errors += 1
             return []
         name, value = f.param_name, f.value
-        if verdict is not Verdict.OK:
+        genuine = (self.session != 0 and f.seq > self._param_seq
+                   and self.codec.check_e2e("ParamSet", data, self.node_id, self.session))
+        if not genuine:
+            self.param_rejected += 1
             result = "BAD_FRAME"
-        elif name is None or name not in PARAMS:
-            result = "UNKNOWN_PARAM"
-        elif self.state != DISABLED:
-            result = "NOT_DISABLED"
         else:
-            typed = check_param(name, value)
-            result = "OUT_OF_RANGE" if typed is None else self._apply(name, typed)
+            self._param_seq = f.seq
+            if name is None or name not in PARAMS:
+                result = "UNKNOWN_PARAM"
+            elif self.state != DISABLED:
+                result = "NOT_DISABLED"
+            else:
+                typed = check_param(name, value)
+                result = "OUT_OF_RANGE" if typed is None else self._apply(name, typed)
         if result in ("UNKNOWN_PARAM", "BAD_FRAME") or name not in PARAMS:
             echo = value if math.isfinite(value) else 0.0  # the request's value, as the DBC says
         else:
@@ -364,7 +458,7 @@ class DriverCore:
         if result != "OK":
             self._event(now_s, "param_refused", param=name or f.param_id, value=value, result=result)
         return [frames.param_ack(self.codec, f.param_id, result, echo, self._ack_counter.next(),
-                                 node_id=self.node_id)]
+                                 node_id=self.node_id, session=self.session)]
 
     def _apply(self, name: str, typed: Any) -> str:
         old = self.cfg
@@ -387,6 +481,7 @@ class DriverCore:
         """The process is stopping: leave ENABLED (a FAULT stays latched) and say so in a heartbeat."""
         if self.state == ENABLED:
             self.state = DISABLED
+            self._tau_d = None
             self._event(now_s, "disabled", reason="shutdown")
         return self._heartbeat(now_s)
 

@@ -1,9 +1,10 @@
-"""The motor-driver role: :class:`DriverCore` on a bus, against the wall clock.
+"""The motor-driver role: :class:`DriverCore` on a bus, in real time.
 
 Every received frame goes to the core at once (the control law runs when the encoder frame arrives,
 like a driver's CAN interrupt); watchdogs and the heartbeat run every ``poll_period_s``. Times are
-seconds since the loop started on the same clock as the bus's receive timestamps (``time.time``), so
-the core can tell stale frames. On stop the driver disables itself and says so in a last heartbeat.
+seconds since the loop started on the monotonic clock (``time.monotonic``), as is each frame's receive
+time (:attr:`bench.transport.Frame.received_mono_s`), so the core can tell stale frames and no step of
+the wall clock moves a watchdog. On stop the driver disables itself and says so in a last heartbeat.
 """
 
 from __future__ import annotations
@@ -29,9 +30,12 @@ class DriverLoopStats:
 
 
 def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
-               poll_period_s: float = 0.001, clock: Callable[[], float] = time.time,
+               poll_period_s: float = 0.001, clock: Callable[[], float] = time.monotonic,
                spin: bool = False) -> DriverLoopStats:
     """Serve the bus until ``should_stop()``; returns the loop's counters.
+
+    ``clock``: the watchdogs' time base; it must be the clock of ``Frame.received_mono_s``
+    (``time.monotonic``) and never the wall clock, which steps.
 
     ``spin``: poll the bus without sleeping (one core busy, but no wake-up latency: on a VM a
     wake-up costs tens of microseconds, a quarter of a 5 kHz period).
@@ -47,7 +51,7 @@ def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
         now = clock() - t0
         if fr is not None:
             stats.frames_in += 1
-            for fid, data in core.on_frame(fr.arbitration_id, fr.data, now, fr.timestamp_s - t0):
+            for fid, data in core.on_frame(fr.arbitration_id, fr.data, now, fr.received_mono_s - t0):
                 send(fid, data)
                 stats.frames_out += 1
                 stats.commands += fid == cmd_id

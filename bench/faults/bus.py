@@ -256,9 +256,7 @@ class _CorruptStage(_FrameStage):
         if how == "bad_crc":
             if not protected or not self.select():
                 return [(fid, data)]
-            b = bytearray(pl.fix_crc(mspec, data))
-            b[0] ^= 0xFF
-            new = bytes(b)
+            new = bytes((data[0] ^ 0xFF,)) + data[1:]  # the sender's CRC is right: its complement is not
         elif how == "bit_flip":
             if not data or not self.select():
                 return [(fid, data)]
@@ -374,8 +372,9 @@ class _ForeignStage(_GenStage):
         if name is None:
             return x, payload  # type: ignore[return-value]
         c = self.counters.get((name, x), 0)
-        self.counters[(name, x)] = (c + 1) % 16
-        return pl.nominal_payload(self.bus._codec, name, x, c)
+        self.counters[(name, x)] = c + 1  # a frame count: 12-bit freshness streams need it whole
+        codec = self.bus._codec
+        return pl.nominal_payload(codec, name, x, c if codec.spec(name).e2e_extended else c % 16)
 
 
 class _InsertStage(_GenStage):

@@ -336,6 +336,7 @@ def _count_injection(ev: dict[str, Any]) -> int:
 
 def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
     from bench.protocol import Codec, frames
+    from bench.protocol.observer import SessionObserver
     from bench.recording import read_recording
 
     codec = Codec.load()
@@ -388,9 +389,11 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
     bad_acks = ok_acks = 0
     injected_ids = {ev.get("arbitration_id") for _t, ev in inj}
     hb_last_t: dict[int, float] = {}
+    observer = SessionObserver(codec)
     for t, fid, data in frames_:
+        genuine = observer.valid_frame(fid, data)
         if fid == ids["MotorCommand"]:
-            if len(data) == 8 and codec.check_e2e("MotorCommand", data):
+            if genuine:
                 mc = frames.parse_motor_command(codec, data)
                 if abs(mc.tau_m_nm) > tau_max + 0.0005:
                     j.violations += 1
@@ -401,7 +404,7 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
                 elif enabled_seen and t_f is not None and t >= t_f and j.t_safe is None:
                     j.t_safe, j.reaction = t - t_f, "zero-torque command"
         elif fid == ids["TorqueSetpoint"]:
-            if len(data) == 8 and codec.check_e2e("TorqueSetpoint", data):
+            if genuine:
                 last_sp = t
         elif fid == ids["ParamAck"] and t_f is not None and t >= t_f:
             try:
@@ -414,7 +417,7 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
                 bad_acks += 1
                 if sc.kind == "param":
                     break  # acks after the refused one answer genuine frames
-        elif fid >> 4 == hb_class and len(data) == 8 and codec.check_e2e("Heartbeat", data):
+        elif fid >> 4 == hb_class and genuine:
             node = fid & 0xF
             hb = frames.parse_heartbeat(codec, data)
             hb_last_t[node] = t

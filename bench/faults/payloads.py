@@ -2,7 +2,11 @@
 
 The codec refuses to encode NaN or out-of-range values, so bad-value frames are built here at the
 bit level from the codec's :class:`~bench.protocol.codec.SignalSpec` layouts (Intel byte order),
-then given a valid profile-2 CRC so that only a value check can reject them.
+then given a valid CRC so that only a value check can reject them. The CRC is affine in the payload
+(:func:`~bench.protocol.e2e.crc_delta`), so a changed copy of a genuine frame gets the CRC it needs
+in the original frame's context (node, session, freshness) without the injector knowing that context.
+A frame the receiver expects at another frame count (a counter moved across a 16-frame block of a
+12-bit freshness stream) keeps its old freshness byte and is refused as corrupt.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ import random
 from typing import Any
 
 from bench.protocol.codec import Codec, MessageSpec, SignalSpec
-from bench.protocol.e2e import profile2_crc
+from bench.protocol.e2e import crc_delta
 
 __all__ = [
     "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "extreme_raw", "fix_crc",
@@ -45,18 +49,19 @@ def extreme_raw(sg: SignalSpec, extreme: str) -> int:
     return (1 << sg.length) - 1 if extreme == "field_max" else 0
 
 
-def fix_crc(spec: MessageSpec, data: bytes) -> bytes:
-    """Byte 0 = the correct profile-2 CRC (protected messages of the right length; else unchanged)."""
-    if spec.e2e_data_id is None or len(data) != spec.length:
+def fix_crc(spec: MessageSpec, data: bytes, like: bytes) -> bytes:
+    """``data`` with the CRC it needs in the context of ``like`` (a genuine frame of the same stream);
+    unprotected messages and wrong lengths unchanged."""
+    if spec.e2e_data_id is None or len(data) != spec.length or len(like) != spec.length:
         return data
-    return bytes((profile2_crc(data, spec.e2e_data_id),)) + data[1:]
+    return bytes((like[0] ^ crc_delta(like, data),)) + data[1:]
 
 
 def set_counter(spec: MessageSpec, data: bytes, counter: int) -> bytes:
-    """Alive counter (low nibble of byte 1) = ``counter``, CRC recomputed."""
+    """Alive counter (low nibble of byte 1) = ``counter``, CRC recomputed for ``data``'s context."""
     b = bytearray(data)
     b[1] = (b[1] & 0xF0) | (counter & 0x0F)
-    return fix_crc(spec, bytes(b))
+    return fix_crc(spec, bytes(b), data)
 
 
 def value_targets(codec: Codec, name: str, signals: tuple[str, ...] | None, *,
@@ -71,10 +76,11 @@ def value_targets(codec: Codec, name: str, signals: tuple[str, ...] | None, *,
 def bad_value_payload(spec: MessageSpec, data: bytes, targets: tuple[SignalSpec, ...], *,
                       extreme: str | None = None, nonfinite: str | None = None) -> bytes:
     """``data`` with every target signal at its extreme / non-finite value, CRC recomputed."""
+    original = data
     for sg in targets:
         raw = NONFINITE_BITS[nonfinite] if nonfinite is not None else extreme_raw(sg, extreme or "max")
         data = set_raw(data, sg, raw)
-    return fix_crc(spec, data)
+    return fix_crc(spec, data, original)
 
 
 def nominal_payload(codec: Codec, name: str, node_id: int, counter: int = 0) -> tuple[int, bytes]:

@@ -11,6 +11,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
+from bench.driver.core import MAX_TIMEOUT_S
+from bench.driver.core import PARAMS as DRIVER_PARAMS
 from bench.profiles._fields import Ctx, Obj, join
 from bench.profiles.signals import Signal, check_signal_range, parse_signal, signal_to_dict
 
@@ -66,6 +68,8 @@ class Rig:
     gravity_mps2: float = 9.80665
     substeps: int = 4
     initial_spring_torque_nm: float = 0.0
+    #: the actuator's own physical torque limit [N m] (the emulator clamps and counts commands beyond it)
+    tau_limit_nm: float = 32.0
     encoders: Encoders = field(default_factory=Encoders)
 
 
@@ -302,6 +306,15 @@ def _or_empty(v: Any) -> Any:
     return {} if v is None else v
 
 
+def _counts_per_rev(ctx: Ctx, eo: Any) -> int:
+    """An encoder resolution the driver takes: a power of two in its COUNTS_PER_REV range."""
+    _f, lo, hi, _kind = DRIVER_PARAMS["COUNTS_PER_REV"]
+    n = eo.integer("counts_per_rev", 262144, ge=int(lo), le=int(hi))
+    if n & (n - 1):
+        ctx.fail(eo.at("counts_per_rev"), f"must be a power of two (a real encoder's resolution: 2^10 .. 2^18), got {n}")
+    return n
+
+
 def _parse_rig(ctx: Ctx, data: Any) -> Rig:
     d = Rig()
     o = ctx.obj("rig", data if data is not None else {}, tuple(Rig.__dataclass_fields__))
@@ -312,7 +325,7 @@ def _parse_rig(ctx: Ctx, data: Any) -> Rig:
                 ctx.fail(o.at(k), f"only allowed when rig.kind is weighted_link (rig.kind is {kind})")
     eo = ctx.obj("rig.encoders", _or_empty(o.raw("encoders", None)), tuple(Encoders.__dataclass_fields__))
     enc = Encoders(
-        counts_per_rev=eo.integer("counts_per_rev", 262144, ge=2**8, le=2**18),
+        counts_per_rev=_counts_per_rev(ctx, eo),
         motor_noise_counts=eo.number("motor_noise_counts", 0.0, ge=0.0, le=_BIG),
         joint_noise_counts=eo.number("joint_noise_counts", 0.0, ge=0.0, le=_BIG),
         seed=eo.integer("seed", 0, ge=0, le=2**63 - 1),
@@ -328,6 +341,7 @@ def _parse_rig(ctx: Ctx, data: Any) -> Rig:
         joint_damping_nms=o.number("joint_damping_nms", d.joint_damping_nms, ge=0.0, le=_BIG),
         joint_coulomb_nm=o.number("joint_coulomb_nm", d.joint_coulomb_nm, ge=0.0, le=_BIG),
         gravity_mps2=o.number("gravity_mps2", d.gravity_mps2, ge=0.0, le=100.0),
+        tau_limit_nm=o.number("tau_limit_nm", d.tau_limit_nm, gt=0.0, le=TAU_MAX_LIMIT_NM),
         substeps=o.integer("substeps", d.substeps, ge=1, le=64),
         initial_spring_torque_nm=o.number("initial_spring_torque_nm", 0.0, ge=-100.0, le=100.0),
         encoders=enc,
@@ -363,9 +377,13 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         b_nms=mo.number("b_nms", None, gt=0.0, le=_BIG) or rig.b_nms,
         k_nm_per_rad=mo.number("k_nm_per_rad", None, gt=0.0, le=_BIG) or rig.k_nm_per_rad,
     )
+    tau_max = o.number("tau_max", gt=0.0, le=TAU_MAX_LIMIT_NM, allow_inf=True)
+    if min(tau_max, TAU_MAX_LIMIT_NM) > rig.tau_limit_nm + 1e-9:
+        ctx.fail(o.at("tau_max"), f"{tau_max:g} N m is above rig.tau_limit_nm = {rig.tau_limit_nm:g} N m: the driver "
+                 "could command more torque than the actuator has")
     return Controller(
         eps_inv=o.number("eps_inv", gt=0.0, le=_BIG),
-        tau_max=o.number("tau_max", gt=0.0, le=TAU_MAX_LIMIT_NM, allow_inf=True),
+        tau_max=tau_max,
         feedforward=o.boolean("feedforward", False),
         rate_hz=o.number("rate_hz", 5000.0, gt=0.0, le=MAX_CONTROL_RATE_HZ),
         rate_cutoff_hz=o.number("rate_cutoff_hz", 1000.0, gt=0.0, le=_BIG, allow_inf=True),
@@ -552,9 +570,10 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
     dt, sp_dt = 1.0 / ctrl.rate_hz, 1.0 / sp.rate_hz
     tmo = Timeouts(
         # defaults scale with the rates (values at 5 kHz / 1 kHz: 0.005, 0.0006, 0.001 s)
-        setpoint_s=to.number("setpoint_s", max(0.005, 2.0 / sp.rate_hz), gt=0.0, le=10.0),
-        encoder_s=to.number("encoder_s", 3.0 / ctrl.rate_hz, gt=0.0, le=10.0),
-        command_s=to.number("command_s", max(0.001, 2.0 / ctrl.rate_hz), gt=0.0, le=10.0),
+        # at most the driver's MAX_TIMEOUT_S: a longer watchdog keeps an old torque too long
+        setpoint_s=to.number("setpoint_s", max(0.005, 2.0 / sp.rate_hz), gt=0.0, le=MAX_TIMEOUT_S),
+        encoder_s=to.number("encoder_s", 3.0 / ctrl.rate_hz, gt=0.0, le=MAX_TIMEOUT_S),
+        command_s=to.number("command_s", max(0.001, 2.0 / ctrl.rate_hz), gt=0.0, le=MAX_TIMEOUT_S),
     )
     for key, minimum, what in (
         ("setpoint_s", sp_dt, "one setpoint period"),

@@ -9,7 +9,11 @@ from bench.protocol.e2e import (
     COUNTER_MODULO,
     AliveCounter,
     E2EReceiver,
+    FrameCounter,
     Verdict,
+    crc_delta,
+    e2e_context,
+    e2e_crc,
     profile2_crc,
     profile2_crc_reference,
 )
@@ -22,6 +26,7 @@ from bench.protocol.frames import (
     ParamAckFrame,
     ParamSetFrame,
     PlantTruthFrame,
+    SessionGrantFrame,
     TorqueSetpointFrame,
     driver_control,
     driver_telemetry,
@@ -39,13 +44,16 @@ from bench.protocol.frames import (
     parse_param_ack,
     parse_param_set,
     parse_plant_truth,
+    parse_session_grant,
     parse_torque_setpoint,
     plant_truth,
+    session_grant,
     torque_setpoint,
 )
 
 __all__ = [
-    "COUNTER_MODULO", "AliveCounter", "Codec", "Decoded", "DriverControlFrame",
+    "COUNTER_MODULO", "AliveCounter", "FrameCounter", "SessionGrantFrame", "crc_delta", "e2e_context",
+    "e2e_crc", "parse_session_grant", "session_grant", "Codec", "Decoded", "DriverControlFrame",
     "DriverTelemetryFrame", "E2EReceiver", "EncoderFeedbackFrame", "FrameBits", "HeartbeatFrame",
     "MessageSpec", "MotorCommandFrame", "ParamAckFrame", "ParamSetFrame", "PlantTruthFrame",
     "SignalSpec", "TorqueSetpointFrame", "Verdict", "bus_load", "default_dbc_path",

@@ -21,8 +21,10 @@ reason):
 * float32 signals (``SIG_VALTYPE_ 1``) take any finite value within the float32 range; it is
   rounded to the nearest float32 (``struct`` ``'<f'``, the same as cantools/bitstruct);
 * every signal of the message must be given, no unknown ones; for E2E protected messages pass
-  ``counter=`` and the codec fills AliveCounter and CRC (or pass AliveCounter in ``signals`` and the
-  codec computes the CRC; pass CRC too to forge a frame verbatim, e.g. for fault injection).
+  ``counter=`` (and ``session=`` for session-bound messages) and the codec fills AliveCounter and CRC
+  (or pass AliveCounter in ``signals`` and the codec computes the CRC; pass CRC too to forge a frame
+  verbatim, e.g. for fault injection). For streams with 12 freshness bits ``counter`` is the sender's
+  frame count (any int >= 0: its low 4 bits go on the wire, bits 4..11 into the CRC); otherwise 0..15.
 
 Decoding: wrong length, an unknown or non-11-bit ID, or a raw value outside the DBC range (e.g. a
 command missing from the value table) raise ``ProtocolError``. Decoding does not check the CRC; call
@@ -48,7 +50,7 @@ from typing import Any, NamedTuple
 import cantools
 
 from bench.errors import ProtocolError
-from bench.protocol.e2e import E2EReceiver, profile2_crc
+from bench.protocol.e2e import E2EReceiver, e2e_context, e2e_crc
 
 __all__ = ["Codec", "Decoded", "MessageSpec", "SignalSpec", "default_dbc_path"]
 
@@ -112,6 +114,8 @@ class MessageSpec:
     signals: tuple[SignalSpec, ...]
     e2e_data_id: int | None
     by_name: Mapping[str, SignalSpec] = field(repr=False)
+    e2e_session: bool = False  # the CRC context carries the driver session (DBC attribute E2ESession)
+    e2e_extended: bool = False  # 12 freshness bits: bits 4..11 of the frame count in the CRC context
 
     @property
     def protected(self) -> bool:
@@ -335,6 +339,12 @@ class Codec:
         by_name = {s.name: s for s in signals}
         ma = m.dbc.attributes if m.dbc is not None else {}
         data_id = int(ma["E2EDataId"].value) if "E2EDataId" in ma else None
+        session_bound = bool(int(ma["E2ESession"].value)) if "E2ESession" in ma else False
+        bits = int(ma["E2EFreshnessBits"].value) if "E2EFreshnessBits" in ma else 4
+        if bits not in (4, 12):
+            raise ProtocolError(f"{where}: E2EFreshnessBits must be 4 or 12, got {bits}")
+        if data_id is None and (session_bound or bits != 4):
+            raise ProtocolError(f"{where}: E2ESession / E2EFreshnessBits need an E2EDataId")
         if data_id is not None:
             crc, ctr = by_name.get(_CRC_SIGNAL), by_name.get(_COUNTER_SIGNAL)
             if (crc is None or (crc.start, crc.length, crc.is_signed) != (0, 8, False)
@@ -344,7 +354,7 @@ class Codec:
         return MessageSpec(
             name=m.name, frame_id=m.frame_id, message_class=m.frame_id >> _NODE_BITS,
             length=m.length, senders=tuple(m.senders), comment=m.comment, signals=signals,
-            e2e_data_id=data_id, by_name=by_name,
+            e2e_data_id=data_id, by_name=by_name, e2e_session=session_bound, e2e_extended=bits == 12,
         )
 
     # ------------------------------------------------------------------ metadata
@@ -404,7 +414,7 @@ class Codec:
 
     # ------------------------------------------------------------------ encode / decode
     def encode(self, name: str, signals: Mapping[str, Any], node_id: int | None = None,
-               counter: int | None = None) -> tuple[int, bytes]:
+               counter: int | None = None, session: int = 0) -> tuple[int, bytes]:
         """SI signal values -> ``(arbitration_id, 8 bytes)``. See the module doc for the rules."""
         spec = self.messages.get(name)
         if spec is None:
@@ -438,12 +448,12 @@ class Codec:
                 extra -= 1
         if extra:
             raise self._diagnose(spec, signals, allow=allow)
-        if counter.__class__ is not int or not 0 <= counter <= 15:
-            raise ProtocolError(f"{name} ({fid:#05x}): alive counter must be an int in 0..15, "
-                                f"got {counter!r}")
-        data = (x | (counter << 8)).to_bytes(8, "little")
+        if counter.__class__ is not int or counter < 0 or (counter > 15 and not spec.e2e_extended):
+            raise ProtocolError(f"{name} ({fid:#05x}): alive counter must be an int in 0..15"
+                                f"{' (or a frame count >= 0)' if spec.e2e_extended else ''}, got {counter!r}")
+        data = (x | ((counter & 0x0F) << 8)).to_bytes(8, "little")
         if given_crc is None:
-            crc = profile2_crc(data, spec.e2e_data_id)
+            crc = e2e_crc(data, self._context(spec, fid & _NODE_MASK, session, counter))
         else:
             if given_crc.__class__ is not int or not 0 <= given_crc <= 255:
                 raise ProtocolError(f"{name} ({fid:#05x}): CRC must be an int in 0..255, "
@@ -543,29 +553,45 @@ class Codec:
         return None
 
     # ------------------------------------------------------------------ E2E
-    def compute_crc(self, name: str, data: bytes) -> int:
+    @staticmethod
+    def _context(spec: MessageSpec, node_id: int, session: int, freshness: int) -> bytes:
+        assert spec.e2e_data_id is not None
+        return e2e_context(spec.e2e_data_id, node_id, session if spec.e2e_session else 0,
+                           freshness if spec.e2e_extended else 0)
+
+    def _protected(self, name: str) -> MessageSpec:
         spec = self.spec(name)
         if spec.e2e_data_id is None:
             raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
+        return spec
+
+    def compute_crc(self, name: str, data: bytes, node_id: int = 1, session: int = 0,
+                    freshness: int = 0) -> int:
+        """The CRC byte ``data`` needs as a frame of ``name`` for ``node_id`` in ``session``."""
+        spec = self._protected(name)
         if len(data) != spec.length:
             raise ProtocolError(f"{name} ({spec.frame_id:#05x}): wrong length {len(data)}, "
                                 f"expected {spec.length} bytes")
-        return profile2_crc(data, spec.e2e_data_id)
+        return e2e_crc(data, self._context(spec, node_id, session, freshness))
 
-    def check_e2e(self, name: str, data: bytes) -> bool:
-        """True iff ``data`` has the right length and its byte 0 is the profile-2 CRC of the rest."""
-        spec = self.spec(name)
-        if spec.e2e_data_id is None:
-            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
-        return len(data) == spec.length and profile2_crc(data, spec.e2e_data_id) == data[0]
+    def check_e2e(self, name: str, data: bytes, node_id: int = 1, session: int = 0) -> bool:
+        """True iff ``data`` has the right length and a valid CRC as a frame of ``name`` for
+        ``node_id`` in ``session``. Stateless, so not for streams with 12 freshness bits (their CRC
+        depends on the frame count: use an :meth:`e2e_receiver`)."""
+        spec = self._protected(name)
+        if spec.e2e_extended:
+            raise ProtocolError(f"{name}: its CRC depends on the stream's frame count; use e2e_receiver")
+        return len(data) == spec.length and e2e_crc(data, self._context(spec, node_id, session, 0)) == data[0]
 
     def e2e_receiver(self, name: str, *, max_delta: int = 2, max_age_s: float | None = None,
-                     node_id: int | None = None) -> E2EReceiver:
-        spec = self.spec(name)
-        if spec.e2e_data_id is None:
-            raise ProtocolError(f"{name} ({spec.frame_id:#05x}): not E2E protected (no E2EDataId)")
+                     node_id: int | None = None, session: int = 0) -> E2EReceiver:
+        """A receiver for the stream of ``name`` for ``node_id`` (default 1) in ``session``."""
+        spec = self._protected(name)
+        node = 1 if node_id is None else node_id
         label = spec.name if node_id is None else f"{spec.name} node {node_id}"
-        return E2EReceiver(spec.e2e_data_id, max_delta=max_delta, max_age_s=max_age_s,
+        assert spec.e2e_data_id is not None
+        return E2EReceiver(spec.e2e_data_id, node_id=node, session=session if spec.e2e_session else 0,
+                           extended=spec.e2e_extended, max_delta=max_delta, max_age_s=max_age_s,
                            length=spec.length, name=label)
 
     # ------------------------------------------------------------------ cantools reference path

@@ -1,11 +1,20 @@
-"""AUTOSAR E2E profile 2 helpers: CRC, sender alive counter, receiver classification.
+"""E2E protection in the style of AUTOSAR profile 2: CRC, sender counters, receiver classification.
 
 Pure: bytes in, verdicts out; time is passed in by the caller, never read here.
 
-Profile 2 layout (checked against the DBC when the codec loads): byte 0 is the CRC, the low nibble
-of byte 1 is the alive counter 0..15 (counted modulo 16, as AUTOSAR profile 2 does). The CRC is
-CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xor-out 0xFF) over bytes 1..n-1 followed by the message's
-data id: exactly ``cantools.autosar.end_to_end.compute_profile2_crc(payload, data_id)``.
+Layout (checked against the DBC when the codec loads): byte 0 is the CRC, the low nibble of byte 1
+is the alive counter 0..15. The CRC is CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xor-out 0xFF) over
+bytes 1..n-1 followed by a 4-byte *context* ``(data id, node id, session byte, freshness byte)``
+(:func:`e2e_context`). AUTOSAR profile 2 appends one data id byte; the three bytes more bind what a
+4-bit counter cannot: the node the frame is for (a frame re-sent on another node's ID fails), the
+session (a frame of an earlier session fails) and, for streams with 12 freshness bits, bits 4..11
+of the sender's frame count (a frame replayed up to 4096 - max_delta frames later fails: 4 s of
+1 kHz setpoints; one 4097 - d frames old has the freshness byte of the frame d ahead). A change confined to
+one context byte is a burst of at most 8 bits, which CRC-8 always detects, so each of those
+rejections is certain; a frame that differs in two context bytes at once (another session *and*
+another freshness block) passes with probability 1/256 like any corruption CRC-8 cannot see.
+``e2e_crc(payload, ctx) == compute_profile2_crc(payload + ctx[:3], ctx[3])`` of cantools, which the
+tests check.
 
 ``profile2_crc`` computes the same value from a 256-entry table that is built once from crccheck's
 ``Crc8Autosar`` (the implementation cantools itself calls); the tests check it equals cantools'
@@ -25,15 +34,24 @@ from bench.errors import ProtocolError
 
 __all__ = [
     "COUNTER_MODULO",
+    "RESYNC_WINDOW",
     "AliveCounter",
     "E2EReceiver",
+    "FrameCounter",
     "Verdict",
+    "crc_delta",
+    "e2e_context",
+    "e2e_crc",
     "profile2_crc",
     "profile2_crc_reference",
 ]
 
 #: Alive counter range of AUTOSAR E2E profile 2: 0..15, wraps 15 -> 0.
 COUNTER_MODULO = 16
+#: Extended-freshness receivers look this many frames ahead for a resynchronisation candidate.
+RESYNC_WINDOW = 64
+#: Consecutive in-sequence frames a receiver needs before it adopts a new sequence.
+SYNC_FRAMES = 2
 
 
 def _build_table() -> tuple[int, ...]:
@@ -58,12 +76,69 @@ def profile2_crc(payload: bytes, data_id: int) -> int:
     return t[c ^ data_id] ^ _XOR_OUT
 
 
+def e2e_context(data_id: int, node_id: int, session: int = 0, freshness: int = 0) -> bytes:
+    """The 4 context bytes of a frame: data id, node id, low byte of the session, freshness bits 4..11."""
+    return bytes((data_id & 0xFF, node_id & 0xFF, session & 0xFF, (freshness >> 4) & 0xFF))
+
+
+def e2e_crc(payload: bytes, context: bytes) -> int:
+    """CRC-8/AUTOSAR over ``payload[1:]`` then ``context`` (table driven)."""
+    t = _TABLE
+    c = _INIT
+    for b in payload[1:]:
+        c = t[c ^ b]
+    for b in context:
+        c = t[c ^ b]
+    return c ^ _XOR_OUT
+
+
+def crc_delta(old: bytes, new: bytes, context_len: int = 4) -> int:
+    """What a CRC changes by when the payload goes from ``old`` to ``new`` (same length, same context).
+
+    CRC-8 is affine: ``crc(new) == crc(old) ^ crc_delta(old, new)``, so a fault injector can keep a
+    frame's CRC valid after changing its content without knowing the frame's context.
+    """
+    t = _TABLE
+    c = 0
+    for a, b in zip(old[1:], new[1:]):
+        c = t[c ^ a ^ b]
+    for _ in range(context_len):
+        c = t[c]
+    return c
+
+
 def profile2_crc_reference(payload: bytes, data_id: int) -> int:
     """The same CRC computed by cantools' own ``compute_profile2_crc`` (reference; slower)."""
     crc = compute_profile2_crc(payload, data_id)
     if crc is None:
         raise ProtocolError(f"E2E profile 2 needs at least 2 bytes, got {len(payload)}")
     return int(crc)
+
+
+class FrameCounter:
+    """Sender side frame count of one stream: ``next()`` returns 0, 1, 2, ... (never wraps).
+
+    The alive counter on the wire is ``value & 0xF``; extended-freshness streams also bind bits 4..11
+    into the CRC. ``reset()`` starts again at 0 (a new session).
+    """
+
+    __slots__ = ("_value",)
+
+    def __init__(self) -> None:
+        self._value = 0
+
+    def next(self) -> int:
+        v = self._value
+        self._value = v + 1
+        return v
+
+    def reset(self) -> None:
+        self._value = 0
+
+    @property
+    def peek(self) -> int:
+        """The value the next ``next()`` returns."""
+        return self._value
 
 
 class AliveCounter:
@@ -96,42 +171,50 @@ class Verdict(str, enum.Enum):
     """Classification of one received protected frame. Only OK frames may feed a watchdog."""
 
     OK = "OK"
-    CRC_ERROR = "CRC_ERROR"  # CRC mismatch or wrong length: nothing in the frame is trusted
-    REPEATED = "REPEATED"  # same alive counter as the last accepted frame
-    WRONG_SEQUENCE = "WRONG_SEQUENCE"  # counter jumped by more than max_delta (mod 16)
-    STALE = "STALE"  # valid, but received more than max_age_s before it was processed
+    CRC_ERROR = "CRC_ERROR"  # CRC mismatch or wrong length (or a replay: its freshness is wrong)
+    REPEATED = "REPEATED"  # a genuine copy of the last accepted frame
+    WRONG_SEQUENCE = "WRONG_SEQUENCE"  # genuine, but the counter jumped by more than max_delta
+    STALE = "STALE"  # genuine and in sequence, but received more than max_age_s before it was processed
 
 
 class E2EReceiver:
-    """Receiver side E2E check of one message stream (one message from one node).
+    """Receiver side E2E check of one message stream (one message for one node, in one session).
 
-    ``check(data, now_s, received_s=None) -> Verdict``, in this order:
+    ``check(data, now_s, received_s=None) -> Verdict``. The rule that makes it safe: **a refused
+    frame never moves the receiver's sequence reference**; only an OK frame does.
 
-    1. length != expected or CRC mismatch -> CRC_ERROR (the stream state is not touched);
-    2. ``received_s`` given, ``max_age_s`` set and ``now_s - received_s > max_age_s`` -> STALE
-       (the frame is genuine, so its counter still becomes the sequence reference);
-    3. delta = (counter - last accepted counter) mod 16:
-       delta == 0 -> REPEATED (state unchanged); 1 <= delta <= max_delta -> OK (``delta - 1``
-       frames were lost and are added to ``lost``); delta > max_delta -> WRONG_SEQUENCE; the
-       receiver resynchronises on that counter, so the next frame in sequence is OK again.
-    The first frame after construction or ``reset()`` has no reference and is OK if its CRC is
-    valid and it is not stale.
+    Plain streams (4 freshness bits; context freshness byte 0):
 
-    ``counts`` holds how many frames got each verdict; ``rejected`` is the sum of the non-OK ones.
+    1. wrong length or CRC mismatch -> CRC_ERROR;
+    2. no reference yet (new receiver or ``reset()``): OK unless stale; it becomes the reference;
+    3. delta = (counter - reference) mod 16: 0 -> REPEATED; 1..max_delta -> STALE if
+       ``now_s - received_s > max_age_s``, else OK (``delta - 1`` frames counted ``lost``);
+       above max_delta -> WRONG_SEQUENCE. As in AUTOSAR P02, a receiver that lost the sequence
+       resynchronises only on consecutive frames: a wrong-sequence frame becomes a *candidate*, and the
+       next genuine frame 1..max_delta after the candidate is accepted and becomes the reference.
+
+    Extended streams (12 freshness bits): the sender's frame count ``fv`` (from 0 at session start)
+    puts ``fv & 0xF`` on the wire and bits 4..11 in the CRC context, so the receiver only accepts the
+    frame count it expects: the next frame after the reference with this counter, at most max_delta
+    ahead. Anything older (a replay of any age up to 4096 - max_delta frames) fails the CRC. After a gap longer
+    than max_delta (lost frames), a genuine frame up to :data:`RESYNC_WINDOW` ahead becomes the
+    candidate and the next consecutive one is accepted; a receiver never moves backwards.
     """
 
-    __slots__ = ("data_id", "max_delta", "max_age_s", "length", "name", "counts", "lost",
-                 "_last", "_crc")
+    __slots__ = ("data_id", "max_delta", "max_age_s", "length", "name", "counts", "lost", "extended",
+                 "_last", "_pending", "_prefix", "_node", "_session")
 
     def __init__(
         self,
         data_id: int,
         *,
+        node_id: int = 0,
+        session: int = 0,
+        extended: bool = False,
         max_delta: int = 2,
         max_age_s: float | None = None,
         length: int = 8,
         name: str = "",
-        crc: Callable[[bytes, int], int] = profile2_crc,
     ) -> None:
         label = name or f"data id {data_id}"
         if not isinstance(data_id, int) or not 0 <= data_id <= 255:
@@ -145,18 +228,38 @@ class E2EReceiver:
         self.max_age_s = max_age_s
         self.length = length
         self.name = label
-        self._crc = crc
+        self.extended = extended
         self.counts: dict[Verdict, int] = {v: 0 for v in Verdict}
         self.lost = 0
-        self._last: int | None = None
+        self._node = node_id
+        self._session = session
+        self._prefix = e2e_context(data_id, node_id, session)[:3]
+        self._last: int | None = -1 if extended else None
+        self._pending: int | None = None
 
-    def reset(self) -> None:
-        """Forget the sequence reference (e.g. after the sender restarted); keeps the counts."""
-        self._last = None
+    def reset(self, session: int | None = None) -> None:
+        """Forget the sequence reference (a new session: ``session`` is its value); keeps the counts."""
+        if session is not None:
+            self._session = session
+            self._prefix = e2e_context(self.data_id, self._node, session)[:3]
+        self._last = -1 if self.extended else None
+        self._pending = None
+
+    @property
+    def session(self) -> int:
+        return self._session
 
     @property
     def last_counter(self) -> int | None:
-        return self._last
+        """Alive counter of the reference frame (None: no reference)."""
+        last = self._last
+        return None if last is None or last < 0 else last & 0x0F
+
+    @property
+    def last_freshness(self) -> int | None:
+        """Frame count of the reference frame of an extended stream (None: none yet)."""
+        last = self._last
+        return None if last is None or last < 0 or not self.extended else last
 
     @property
     def rejected(self) -> int:
@@ -164,27 +267,76 @@ class E2EReceiver:
         return c[Verdict.CRC_ERROR] + c[Verdict.REPEATED] + c[Verdict.WRONG_SEQUENCE] + c[Verdict.STALE]
 
     def check(self, data: bytes, now_s: float, received_s: float | None = None) -> Verdict:
-        verdict = self._classify(data, now_s, received_s)
+        if len(data) != self.length:
+            verdict = Verdict.CRC_ERROR
+        elif self.extended:
+            verdict = self._classify_extended(data, now_s, received_s)
+        else:
+            verdict = self._classify_plain(data, now_s, received_s)
         self.counts[verdict] += 1
         return verdict
 
-    def _classify(self, data: bytes, now_s: float, received_s: float | None) -> Verdict:
-        if len(data) != self.length or self._crc(data, self.data_id) != data[0]:
+    def _crc_ok(self, data: bytes, fv: int) -> bool:
+        return e2e_crc(data, self._prefix + bytes(((fv >> 4) & 0xFF,))) == data[0]
+
+    def _stale(self, now_s: float, received_s: float | None) -> bool:
+        return received_s is not None and self.max_age_s is not None and now_s - received_s > self.max_age_s
+
+    def _classify_plain(self, data: bytes, now_s: float, received_s: float | None) -> Verdict:
+        if not self._crc_ok(data, 0):
             return Verdict.CRC_ERROR
         counter = data[1] & 0x0F
         last = self._last
-        if (received_s is not None and self.max_age_s is not None
-                and now_s - received_s > self.max_age_s):
-            self._last = counter
-            return Verdict.STALE
         if last is None:
+            if self._stale(now_s, received_s):
+                return Verdict.STALE
             self._last = counter
             return Verdict.OK
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
             return Verdict.REPEATED
-        self._last = counter
         if delta > self.max_delta:
-            return Verdict.WRONG_SEQUENCE
+            pending = self._pending
+            if pending is None or not 1 <= (counter - pending) % COUNTER_MODULO <= self.max_delta:
+                self._pending = counter
+                return Verdict.WRONG_SEQUENCE
+            delta = 1  # resynchronised on two consecutive frames: nothing known about what was lost
+        if self._stale(now_s, received_s):
+            return Verdict.STALE
+        self._last = counter
+        self._pending = None
         self.lost += delta - 1
         return Verdict.OK
+
+    def _classify_extended(self, data: bytes, now_s: float, received_s: float | None) -> Verdict:
+        counter = data[1] & 0x0F
+        last = self._last
+        assert last is not None
+        step = (counter - last) % COUNTER_MODULO or COUNTER_MODULO
+        fv = last + step
+        if step <= self.max_delta and self._crc_ok(data, fv):
+            if self._stale(now_s, received_s):
+                return Verdict.STALE
+            self._last = fv
+            self._pending = None
+            self.lost += step - 1
+            return Verdict.OK
+        if step == COUNTER_MODULO and last >= 0 and self._crc_ok(data, last):
+            return Verdict.REPEATED
+        pending = self._pending
+        if pending is not None:
+            pstep = (counter - pending) % COUNTER_MODULO or COUNTER_MODULO
+            if pstep <= self.max_delta and self._crc_ok(data, pending + pstep):
+                if self._stale(now_s, received_s):
+                    return Verdict.STALE
+                self.lost += pending + pstep - last - 2
+                self._last = pending + pstep
+                self._pending = None
+                return Verdict.OK
+        cand = fv
+        while cand <= last + RESYNC_WINDOW:
+            if cand > last + self.max_delta and self._crc_ok(data, cand):
+                self._pending = cand
+                return Verdict.WRONG_SEQUENCE
+            cand += COUNTER_MODULO
+        return Verdict.CRC_ERROR

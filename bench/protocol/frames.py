@@ -27,8 +27,8 @@ __all__ = [
     "driver_control", "driver_telemetry", "encoder_feedback", "heartbeat", "motor_command",
     "param_ack", "param_set", "parse", "parse_driver_control", "parse_driver_telemetry",
     "parse_encoder_feedback", "parse_heartbeat", "parse_motor_command", "parse_param_ack",
-    "parse_param_set", "parse_plant_truth", "parse_torque_setpoint", "plant_truth",
-    "torque_setpoint",
+    "parse_param_set", "parse_plant_truth", "parse_session_grant", "parse_torque_setpoint", "plant_truth",
+    "session_grant", "SessionGrantFrame", "torque_setpoint",
 ]
 
 _SEQ_MOD = 1 << 16
@@ -88,8 +88,17 @@ class TorqueSetpointFrame:
 
 @dataclass(frozen=True, slots=True)
 class DriverControlFrame:
-    command: str  # NOP, ENABLE, DISABLE, CLEAR_FAULT, ESTOP
+    command: str  # NOP, ENABLE, DISABLE, CLEAR_FAULT, ESTOP, OPEN_SESSION
     target_node: int
+    counter: int
+    session: int  # the session it belongs to (OPEN_SESSION: the request tag)
+    seq: int  # the sender's DriverControl sequence number in the session
+
+
+@dataclass(frozen=True, slots=True)
+class SessionGrantFrame:
+    session: int
+    request_tag: int
     counter: int
 
 
@@ -99,6 +108,7 @@ class ParamSetFrame:
     param_name: str | None  # None: not in the DBC's value table (answer UNKNOWN_PARAM)
     value: float
     counter: int
+    seq: int  # the sender's ParamSet sequence number in the session, 0..4095 (SeqHigh << 4 | counter)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,27 +163,47 @@ def motor_command(codec: Codec, tau_m_nm: float, echo_seq: int, counter: int, *,
 
 
 def torque_setpoint(codec: Codec, tau_d_nm: float, tau_d_dot_nm_s: float, tau_d_ddot_nm_s2: float,
-                    counter: int, node_id: int | None = None) -> tuple[int, bytes]:
+                    counter: int, node_id: int | None = None, session: int = 0) -> tuple[int, bytes]:
+    """Setpoint number ``counter`` of ``session`` (its frame count: low 4 bits on the wire, bits 4..11 in the CRC)."""
     return codec.encode("TorqueSetpoint", {
-        "TauD": tau_d_nm, "TauDDot": tau_d_dot_nm_s, "TauDDdot": tau_d_ddot_nm_s2}, node_id, counter)
+        "TauD": tau_d_nm, "TauDDot": tau_d_dot_nm_s, "TauDDdot": tau_d_ddot_nm_s2}, node_id, counter, session)
 
 
-def driver_control(codec: Codec, command: str | int, counter: int,
-                   node_id: int | None = None) -> tuple[int, bytes]:
-    """State machine command for driver ``node_id``; TargetNode repeats the node id in the payload."""
+_SEQ24 = (1 << 24) - 1
+
+
+def driver_control(codec: Codec, command: str | int, seq: int, node_id: int | None = None,
+                   session: int = 0) -> tuple[int, bytes]:
+    """State machine command number ``seq`` of ``session`` for driver ``node_id``; TargetNode repeats
+    the node id in the payload. OPEN_SESSION: ``session`` is the request tag and the CRC context
+    carries no session (the driver has not granted one yet)."""
+    if seq.__class__ is not int or not 0 <= seq <= _SEQ24:
+        raise ProtocolError(f"DriverControl: seq must be an int in 0..{_SEQ24}, got {seq!r}")
     target = codec.spec("DriverControl").frame_id & 0xF if node_id is None else node_id
-    return codec.encode("DriverControl", {"TargetNode": target, "Command": command}, node_id, counter)
+    opening = command == "OPEN_SESSION" or command == codec.choice_value("DriverControl", "Command", "OPEN_SESSION")
+    return codec.encode("DriverControl", {"TargetNode": target, "Command": command, "Session": session,
+                                          "Seq": seq}, node_id, seq & 0x0F, 0 if opening else session)
 
 
-def param_set(codec: Codec, param: str | int, value: float, counter: int,
-              node_id: int | None = None) -> tuple[int, bytes]:
-    return codec.encode("ParamSet", {"ParamId": param, "Value": value}, node_id, counter)
+def session_grant(codec: Codec, session: int, request_tag: int, counter: int,
+                  node_id: int | None = None) -> tuple[int, bytes]:
+    """The driver's answer to OPEN_SESSION: the new ``session`` for the request ``request_tag``."""
+    return codec.encode("SessionGrant", {"Session": session, "RequestTag": request_tag}, node_id, counter)
+
+
+def param_set(codec: Codec, param: str | int, value: float, seq: int, node_id: int | None = None,
+              session: int = 0) -> tuple[int, bytes]:
+    """ParamSet number ``seq`` (0..4095) of ``session``."""
+    if seq.__class__ is not int or not 0 <= seq <= 0xFFF:
+        raise ProtocolError(f"ParamSet: seq must be an int in 0..4095, got {seq!r}")
+    return codec.encode("ParamSet", {"ParamId": param, "Value": value, "SeqHigh": seq >> 4},
+                        node_id, seq & 0x0F, session)
 
 
 def param_ack(codec: Codec, param: str | int, result: str | int, value: float, counter: int,
-              node_id: int | None = None) -> tuple[int, bytes]:
+              node_id: int | None = None, session: int = 0) -> tuple[int, bytes]:
     return codec.encode("ParamAck", {"ParamId": param, "Result": result, "Value": value},
-                        node_id, counter)
+                        node_id, counter, session)
 
 
 def heartbeat(codec: Codec, node_id: int, state: str | int, fault_code: str | int, counter: int, *,
@@ -221,14 +251,20 @@ def parse_driver_control(codec: Codec, data: bytes) -> DriverControlFrame:
     n = "DriverControl"
     s = codec.decode_message(n, data)
     return DriverControlFrame(_label(codec, n, "Command", s["Command"]), s["TargetNode"],
-                              s["AliveCounter"])
+                              s["AliveCounter"], s["Session"], s["Seq"])
+
+
+def parse_session_grant(codec: Codec, data: bytes) -> SessionGrantFrame:
+    s = codec.decode_message("SessionGrant", data)
+    return SessionGrantFrame(s["Session"], s["RequestTag"], s["AliveCounter"])
 
 
 def parse_param_set(codec: Codec, data: bytes) -> ParamSetFrame:
     n = "ParamSet"
     s = codec.decode_message(n, data)
     pid = s["ParamId"]
-    return ParamSetFrame(pid, codec.choices(n, "ParamId").get(pid), s["Value"], s["AliveCounter"])
+    return ParamSetFrame(pid, codec.choices(n, "ParamId").get(pid), s["Value"], s["AliveCounter"],
+                         (s["SeqHigh"] << 4) | s["AliveCounter"])
 
 
 def parse_param_ack(codec: Codec, data: bytes) -> ParamAckFrame:
@@ -261,6 +297,7 @@ _PARSERS = {
     "EncoderFeedback": parse_encoder_feedback, "MotorCommand": parse_motor_command,
     "TorqueSetpoint": parse_torque_setpoint, "DriverControl": parse_driver_control,
     "ParamSet": parse_param_set, "ParamAck": parse_param_ack, "Heartbeat": parse_heartbeat,
+    "SessionGrant": parse_session_grant,
     "DriverTelemetry": parse_driver_telemetry, "PlantTruth": parse_plant_truth,
 }
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from bench.control.estimator import theta_delta_from_counts
 from bench.errors import ProtocolError
-from bench.protocol import Verdict
+from bench.protocol.observer import SessionObserver
 from bench.recording.reader import Recording
 
 
@@ -78,7 +78,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     sp_values: list[float] = []
     bad_frames = 0
     rejected_by_node: dict[int, int] = {}
-    setpoint_rx: dict[int, Any] = {}
+    observer = SessionObserver(codec)
     t0_ns = 0
     for fr in rec.frames:
         try:
@@ -86,19 +86,14 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         except ProtocolError:
             continue
         name, s = d.name, d.signals
-        if codec.messages[name].protected and not codec.check_e2e(name, fr.data):
+        if not observer.valid(name, d.node_id, fr.data):
+            # a corrupt, repeated, replayed or other-session frame: recorded, never used
             bad_frames += 1
-            continue  # a corrupt frame on the bus: recorded, never used
+            continue
         if name == "Heartbeat":
             rejected_by_node[d.node_id] = int(s["RejectedFrames"])
             continue
         if name == "TorqueSetpoint":
-            rx = setpoint_rx.get(d.node_id)
-            if rx is None:
-                rx = setpoint_rx[d.node_id] = codec.e2e_receiver("TorqueSetpoint")
-            if rx.check(fr.data, 0.0) is not Verdict.OK:  # repeated / out of sequence: the driver refused it
-                bad_frames += 1
-                continue
             tau_d = float(s["TauD"])
             sp_values.append(tau_d)
             if not have_setpoint:

@@ -40,6 +40,7 @@ from typing import Any
 
 import yaml
 
+from bench.driver.core import MAX_TIMEOUT_S, DriverConfig
 from bench.errors import ConfigError, ProtocolError, RunError, TransportError
 from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
@@ -55,7 +56,11 @@ from bench.session import BenchFrames
 from bench.sim.offline import recording_metadata
 from bench.transport import Bus, BusConfig, open_bus
 
-LOCKSTEP_TIMEOUT_S = 10.0  # driver watchdogs in lockstep: wall-clock stalls must not change the run
+LOCKSTEP_TIMEOUT_S = 10.0  # the bench's own lockstep stall detection
+#: driver watchdogs in lockstep: the longest a driver accepts (wall-clock stalls must not change the run)
+LOCKSTEP_WATCHDOG_S = MAX_TIMEOUT_S
+STOP_RESEND_S = 0.02  # a stop not acknowledged by a heartbeat within this is sent again
+SHUTDOWN_STOPS = 5
 #: a child without a heartbeat this long while streaming is frozen (heartbeats every 20 ms; this
 #: host stalls processes up to ~20 ms)
 HEARTBEAT_SILENCE_S = 0.5  # at least; 2.5x the profile's longest watchdog when that is longer
@@ -110,6 +115,8 @@ class _Session:
         self.node_id = node_id
         self.heartbeats: dict[int, Any] = {}
         self.acks: dict[str, str] = {}
+        self.grants: list[frames.SessionGrantFrame] = []
+        self.session = 0  # the session granted to this bench (ParamAck frames are checked against it)
         self.last_cmd_seq: int | None = None
         self.commands = 0
         self.cpu_pct: float | None = None  # the bench's own CPU use while streaming (realtime)
@@ -120,6 +127,7 @@ class _Session:
         self._enc_id = codec.frame_id("EncoderFeedback", node_id)
         self._hb_class = codec.spec("Heartbeat").message_class
         self._ack_id = codec.frame_id("ParamAck", node_id)
+        self._grant_id = codec.frame_id("SessionGrant", node_id)
         self._cmd_id = codec.frame_id("MotorCommand", node_id)
         self._next_child_check = 0.0
         self._plant_node = codec.node_ids["PLANT"]
@@ -194,11 +202,11 @@ class _Session:
         if fid == self._enc_id:
             self.ticks_since_start += self._streaming
         elif fid == self._cmd_id:
-            if len(data) == 8 and self.codec.check_e2e("MotorCommand", data):
+            if len(data) == 8 and self.codec.check_e2e("MotorCommand", data, self.node_id):
                 self.last_cmd_seq = data[4] | (data[5] << 8)
                 self.commands += 1
         elif fid >> 4 == self._hb_class:
-            if self.codec.check_e2e("Heartbeat", data):
+            if self.codec.check_e2e("Heartbeat", data, fid & 0xF):
                 node = fid & 0xF
                 try:
                     hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
@@ -214,12 +222,18 @@ class _Session:
                     self.writer.event(int(fr.timestamp_s * 1e9), kind, node_id=node, state=hb.state,
                                       fault=hb.fault_code, rejected_frames=hb.rejected_frames)
         elif fid == self._ack_id:
+            if not self.codec.check_e2e("ParamAck", data, self.node_id, self.session):
+                self.bad_frames += 1
+                return
             try:
                 f = frames.parse_param_ack(self.codec, data)
             except ProtocolError:
                 self.bad_frames += 1
                 return
             self.acks[f.param_name or str(f.param_id)] = f.result
+        elif fid == self._grant_id:
+            if len(data) == 8 and self.codec.check_e2e("SessionGrant", data, self.node_id):
+                self.grants.append(frames.parse_session_grant(self.codec, data))
 
     def drain(self, check: bool = True) -> int:
         """Record every frame already queued, without sleeping; returns how many."""
@@ -272,6 +286,8 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
     driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
+    if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
+        driver += ["--first-session", str(DriverConfig().first_session)]
     for node, args in (("plant", plant), ("driver", driver)):
         if fault_files and node in fault_files:
             ff, log = fault_files[node]
@@ -323,7 +339,10 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             if pf:
                 pfaults = s.process_faults = ProcessFaults(pf, children, writer)
         _startup(s, opts, codec)
-        bf = BenchFrames(codec, profile, opts.driver_node_id)
+        # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
+        # asking one driver for a session at once each know which grant is theirs
+        tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
+        bf = BenchFrames(codec, profile, opts.driver_node_id, request_tag=tag)
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
@@ -337,8 +356,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
                 _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
         s.watch_silence = False
-        s.send(bf.control("DISABLE"))
-        s.wait(lambda: _driver_state(s) != "ENABLED", opts.reply_timeout_s, "DISABLED heartbeat after DISABLE")
+        send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
     except KeyboardInterrupt:
         aborted = "interrupted (Ctrl-C)"
     except (RunError, TransportError, ProtocolError) as exc:  # the recording is finished all the same
@@ -348,7 +366,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if s is not None:
             s.watch_silence = False
         if bus is not None and bf is not None:
-            _shutdown(bus, bf, writer)
+            _shutdown(bus, bf, writer, s)
         if aborted and s is not None:
             _linger(s, LINGER_S)
         if pfaults is not None:
@@ -399,11 +417,42 @@ def _startup(s: _Session, opts: RunOptions, codec: Codec) -> None:
                            f"{codec.protocol_version}: refusing to enable")
 
 
-def _configure(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
-    if _driver_state(s) != "DISABLED":  # e.g. an attached driver left in FAULT: clear it (refused if the cause persists)
-        s.send(bf.control("DISABLE") if _driver_state(s) == "ENABLED" else bf.control("CLEAR_FAULT"))
+def _open_session(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
+    """Take the driver over: stop it if a previous bench left it ENABLED (a stop needs no session),
+    ask for a session, bind every later frame to the granted one, clear a latched FAULT."""
+    if _driver_state(s) == "ENABLED":
+        send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
+    s.grants.clear()
+    s.send(bf.open_session())
+    s.wait(lambda: any(bf.grant_matches(g) for g in s.grants), opts.reply_timeout_s, "SessionGrant")
+    grant = next(g for g in s.grants if bf.grant_matches(g))
+    bf.start_session(grant.session)
+    s.session = grant.session
+    s.writer.event(time.time_ns(), "session_opened", session=grant.session, request_tag=grant.request_tag)
+    if _driver_state(s) == "FAULT":  # e.g. an attached driver left in FAULT: clear it (refused if the cause persists)
+        s.send(bf.control("CLEAR_FAULT"))
         s.wait(lambda: _driver_state(s) == "DISABLED", opts.reply_timeout_s, "DISABLED driver before configuring")
-    timeout = LOCKSTEP_TIMEOUT_S if opts.mode == "lockstep" else None
+
+
+def send_stop(s: _Session, bf: BenchFrames, command: str, timeout_s: float,
+              resend_s: float = STOP_RESEND_S) -> None:
+    """Send ``command`` (DISABLE or ESTOP) and repeat it every ``resend_s`` until the driver's
+    heartbeat shows it is no longer ENABLED (a lost or refused stop frame is never the last word)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        s.send(bf.control(command))
+        until = min(deadline, time.monotonic() + resend_s)
+        while _driver_state(s) == "ENABLED" and time.monotonic() < until:
+            s.pump(max(0.0, min(0.005, until - time.monotonic())))
+        if _driver_state(s) != "ENABLED":
+            return
+        if time.monotonic() >= deadline:
+            raise RunError(f"driver still ENABLED {timeout_s:g} s after {command} (sent repeatedly)")
+
+
+def _configure(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
+    _open_session(s, bf, opts)
+    timeout = LOCKSTEP_WATCHDOG_S if opts.mode == "lockstep" else None
     for name, frame in bf.params(encoder_timeout_s=timeout, setpoint_timeout_s=timeout,
                                  lockstep=opts.mode == "lockstep"):
         s.acks.pop(name, None)
@@ -482,13 +531,22 @@ def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOp
             raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
 
 
-def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter) -> None:
-    """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway).
+def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter, s: _Session | None = None) -> None:
+    """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway),
+    repeated until a heartbeat shows it is not ENABLED (at most SHUTDOWN_STOPS times).
     ``bus`` records what it sends (:class:`_WireTap`, under the bench's FaultyBus if any)."""
     try:
-        frame = bf.control("DISABLE")
-        bus.send(*frame)
-        writer.event(time.time_ns(), "shutdown_disable_sent")
+        for _ in range(SHUTDOWN_STOPS):
+            bus.send(*bf.control("DISABLE"))
+            writer.event(time.time_ns(), "shutdown_disable_sent")
+            if s is None:
+                return
+            until = time.monotonic() + STOP_RESEND_S
+            while time.monotonic() < until and _driver_state(s) == "ENABLED":
+                time.sleep(0.002)
+                s.drain(check=False)
+            if _driver_state(s) != "ENABLED":
+                return
     except Exception:  # noqa: BLE001 - the bus may be gone; the driver's setpoint watchdog still stops it
         pass
 

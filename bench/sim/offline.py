@@ -98,12 +98,16 @@ class _BenchListener:
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self.acks: dict[str, str] = {}
+        self.grants: list[frames.SessionGrantFrame] = []
         self._ack_id = codec.frame_id("ParamAck", 1)
+        self._grant_id = codec.frame_id("SessionGrant", 1)
 
     def on_frame(self, arbitration_id: int, data: bytes, now_s: float) -> list:
         if arbitration_id == self._ack_id:
             f = frames.parse_param_ack(self.codec, data)
             self.acks[f.param_name or str(f.param_id)] = f.result
+        elif arbitration_id == self._grant_id and self.codec.check_e2e("SessionGrant", data):
+            self.grants.append(frames.parse_session_grant(self.codec, data))
         return []
 
 
@@ -133,6 +137,11 @@ def run_sequence(bus: InProcessBus, bench: _BenchListener, driver: DriverCore, p
                  bf: BenchFrames, profile: Profile, writer: RunWriter) -> None:
     """Configure, enable, run every tick, disable: the same sequence ``bench run`` puts on the bus."""
     dt = profile.controller.dt_s
+    bus.send("bench", [bf.open_session()], 0.0)
+    grant = next((g for g in bench.grants if bf.grant_matches(g)), None)
+    if grant is None:
+        raise RunError(f"{profile.name}: the driver granted no session")
+    bf.start_session(grant.session)
     for _name, frame in bf.params():
         bus.send("bench", [frame], 0.0)
     refused = {k: v for k, v in bench.acks.items() if v != "OK"}
