@@ -16,6 +16,7 @@ import pytest
 from bench.faults import parse_faults
 from bench.faults.matrix import SCENARIOS, _judge, _run_bench_kill, _profile_yaml
 from bench.profiles import load_profile
+from bench.protocol.observer import SessionObserver
 from bench.protocol import Codec, frames
 from bench.recording import read_recording
 from bench.runner.run import RunOptions, run_on_bus
@@ -57,12 +58,13 @@ _LOOSE_ALL = ("timeouts.setpoint_s=0.2", "timeouts.encoder_s=0.1", "timeouts.com
 def _decoded(rec):
     """(t_s, name, node_id, parsed) for every frame that passes its E2E check."""
     out = []
+    observer = SessionObserver(CODEC)
     for f in rec.frames:
         try:
             name, node = CODEC.identify(f.arbitration_id)
         except Exception:  # noqa: BLE001
             continue
-        if CODEC.messages[name].protected and (len(f.data) != 8 or not CODEC.check_e2e(name, f.data)):
+        if not observer.valid(name, node, f.data):
             continue
         if name == "MotorCommand":
             out.append((f.log_time_ns / 1e9, name, node, frames.parse_motor_command(CODEC, f.data)))
@@ -242,11 +244,19 @@ def test_clear_fault_refused_while_cause_present(tmp_path):
                 return None
 
             assert heartbeat(lambda hb: True, 20.0) is not None
-            bus.send(*frames.driver_control(CODEC, "ENABLE", 0, node_id=DRV))
+            bus.send(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=DRV, session=0x77))
+            end = time.monotonic() + 10.0
+            grant = None
+            while grant is None and time.monotonic() < end:
+                fr = bus.recv(0.05)
+                if fr is not None and fr.arbitration_id == CODEC.frame_id("SessionGrant", DRV):
+                    grant = frames.parse_session_grant(CODEC, fr.data)
+            assert grant is not None and grant.request_tag == 0x77
+            bus.send(*frames.driver_control(CODEC, "ENABLE", 1, node_id=DRV, session=grant.session))
             hb = heartbeat(lambda hb: hb.state == "FAULT")
             assert hb is not None and hb.fault_code in ("SETPOINT_TIMEOUT", "ENCODER_TIMEOUT")
             code = hb.fault_code
-            bus.send(*frames.driver_control(CODEC, "CLEAR_FAULT", 1, node_id=DRV))
+            bus.send(*frames.driver_control(CODEC, "CLEAR_FAULT", 2, node_id=DRV, session=grant.session))
             time.sleep(0.1)
             hb = heartbeat(lambda hb: True)
             assert hb is not None and hb.state == "FAULT" and hb.fault_code == code  # refused: cause present
