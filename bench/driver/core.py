@@ -143,6 +143,8 @@ class DriverCore:
         self._last_encoder_s: float | None = None
         self._last_seq: int | None = None
         self._tau_d = (0.0, 0.0, 0.0)
+        self._sp_tick = 0  # the tick (unwrapped encoder count - 1) at which the held setpoint arrived
+        self._sp_interval = 0  # ticks between the last two setpoints (realtime: caps the extrapolation)
         self._telemetry_count = 0
         self._ids = ids = {name: codec.frame_id(name, self.node_id) for name in
                ("EncoderFeedback", "TorqueSetpoint", "DriverControl", "ParamSet")}
@@ -265,6 +267,13 @@ class DriverCore:
         tau_d, tau_d_dot, tau_d_ddot = self._tau_d
         if not c.feedforward:
             tau_d_dot = tau_d_ddot = 0.0
+        else:
+            # between setpoints, tau_d follows its Taylor expansion from the setpoint's time (s = ticks
+            # since it arrived, at most one setpoint period): tau_d + tau_d_dot s + tau_d_ddot s^2 / 2
+            cap = c.lockstep_period_ticks or self._sp_interval
+            s_x = min(self._ticks - 1 - self._sp_tick, cap) * (1.0 / c.control_rate_hz)
+            tau_d = tau_d + s_x * (tau_d_dot + 0.5 * s_x * tau_d_ddot)
+            tau_d_dot = tau_d_dot + s_x * tau_d_ddot
         res = self.qp.solve(theta, rate, tau_d, tau_d_dot, tau_d_ddot)
         enabled = self.state == ENABLED
         tau_m = res.tau_m if enabled else 0.0
@@ -298,7 +307,11 @@ class DriverCore:
         self._last_setpoint_s = now_s
         self._valid_setpoints += 1
         held = self._held
-        if held is not None and self._valid_setpoints > (self._ticks - 1) // max(1, self.cfg.lockstep_period_ticks):
+        release = held is not None and self._valid_setpoints > (self._ticks - 1) // max(1, self.cfg.lockstep_period_ticks)
+        tick = self._ticks - 1 if release else self._ticks  # the first tick that uses this setpoint
+        self._sp_interval = max(0, tick - self._sp_tick) if self._valid_setpoints > 1 else 0
+        self._sp_tick = tick
+        if release:
             self._held = None
             return self._control(held[0], held[1], held[2])
         return []

@@ -35,6 +35,14 @@ METRICS: tuple[str, ...] = (
     "late_cycle_pct",
     "latency_p99_us",
     "rejected_frames",
+    "setpoint_fidelity_max_nm",
+    "setpoints_missing",
+    "setpoints_missing_fraction",
+    "gain_max_db",
+    "gain_min_db",
+    "phase_lag_top_deg",
+    "zero_effort_transient_fraction",
+    "tau_m_chatter_rms_nm",
 )
 LIMIT_OPS: tuple[str, ...] = ("<=", "<", ">=", ">", "==")
 RIG_KINDS: tuple[str, ...] = ("locked", "weighted_link")
@@ -240,6 +248,17 @@ class Limit:
 
 
 @dataclass(frozen=True, slots=True)
+class MutantExemption:
+    """A reviewed statement that this profile cannot catch ``mutant`` (:mod:`bench.mutants`), and why."""
+
+    mutant: str
+    reason: str
+
+    def as_mapping(self) -> dict[str, str]:
+        return {"mutant": self.mutant, "reason": self.reason}
+
+
+@dataclass(frozen=True, slots=True)
 class Profile:
     name: str
     description: str
@@ -258,6 +277,8 @@ class Profile:
     #: limits that replace ``limits`` metric by metric for runs over a real bus in real time
     #: (realtime and attached): they add the host's and the transport's latency and jitter
     realtime_limits: tuple[Limit, ...] = ()
+    #: mutants this profile is not expected to catch (``bench mutants`` reports them EXEMPT)
+    mutant_exemptions: tuple[MutantExemption, ...] = ()
 
     def limits_for(self, mode: str) -> tuple[Limit, ...]:
         """The limits that judge a run in ``mode`` (offline, lockstep, realtime, attached, batch)."""
@@ -294,6 +315,7 @@ TOP_KEYS = (
     "limits",
     "realtime_limits",
     "faults",
+    "mutant_exemptions",
 )
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
@@ -579,7 +601,25 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         realtime_limits=_parse_limits(ctx, top.raw("realtime_limits", None), "realtime_limits"),
         source=ctx.source,
         faults=_parse_faults(ctx, top.raw("faults", None)),
+        mutant_exemptions=_parse_exemptions(ctx, top.raw("mutant_exemptions", None)),
     )
+
+
+def _parse_exemptions(ctx: Ctx, data: Any) -> tuple[MutantExemption, ...]:
+    if data is None:
+        return ()
+    from bench.mutants.catalog import MUTANT_NAMES  # lazy: bench.mutants imports this package
+
+    items = ctx.sequence("mutant_exemptions", data, max_len=64)
+    out: list[MutantExemption] = []
+    for i, item in enumerate(items):
+        o = ctx.obj(join("mutant_exemptions", i), item, ("mutant", "reason"))
+        name = o.choice("mutant", MUTANT_NAMES)
+        reason = o.string("reason", nonempty=True)
+        if any(e.mutant == name for e in out):
+            ctx.fail(o.at("mutant"), f"{name!r} is exempted twice")
+        out.append(MutantExemption(name, reason.strip()))
+    return tuple(out)
 
 
 def _parse_faults(ctx: Ctx, data: Any) -> tuple[Any, ...]:
@@ -633,4 +673,6 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
         out["realtime_limits"] = {m: (v[0] if len(v) == 1 else v) for m, v in rt.items()}
     if p.faults:  # only when present, so profiles without faults dump exactly as before
         out["faults"] = [f.as_mapping() for f in p.faults]
+    if p.mutant_exemptions:
+        out["mutant_exemptions"] = [e.as_mapping() for e in p.mutant_exemptions]
     return out

@@ -115,6 +115,7 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
         counts_per_rev=profile.rig.encoders.counts_per_rev,
         duration_s=profile.duration_s,
         setpoint_period_ticks=profile.setpoint_decimation if lockstep else None,
+        feedforward_period_ticks=profile.setpoint_decimation if profile.controller.feedforward else None,
     )
 
 
@@ -128,7 +129,8 @@ def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
     profile = recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
-    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s)
+    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
+                              setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s)
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             metrics.update({k: v for k, v in ev.items() if k != "kind"})

@@ -12,9 +12,23 @@ setpoint in effect):
 - ``zero_effort_fraction``: share of commanded ticks whose tau_m is exactly 0 (the QP's passive
   intervals, Fig. 2), counted from the step (or the start) on; ``saturated_fraction``: share of ticks
   whose command says saturated.
+- ``zero_effort_transient_fraction`` (steps): the same share over the transient only, from the step
+  to the settling time (Fig. 2's claim: the QP exerts no effort while the natural dynamics meet the CLF
+  condition); NaN when the run never settles. ``tau_m_chatter_rms_nm`` (steps): rms of tau_m about its
+  mean in steady state (from settling to the end), the chatter that encoder quantisation and the rate
+  estimate cause while holding a constant torque (constant with exact states).
+- ``setpoint_fidelity_max_nm``: max |TauD received - TauD the profile's signal gives| over the valid
+  setpoints received (setpoint k regenerated at t = k * m * dt, clipped to the frame range, exactly as
+  the bench computes it); a stream that is flat, late, or shifted by a lost frame fails it.
+  ``setpoints_missing``: setpoints of the profile (one per setpoint period of the duration) never
+  received valid; ``setpoints_missing_fraction`` the same as a share. Both NaN without a setpoint.
 - ``bandwidth_hz`` (chirps): lowest frequency in [f0, f1] where the measured torque-tracking gain
   |T(f)| = |S_ys / S_yy| drops below -3 dB, from the run's spectra averaged over log-spaced bands;
-  ``f1`` when it never drops (a lower bound: ``bandwidth_lower_bound`` is then true).
+  ``f1`` when it never drops (a lower bound: ``bandwidth_lower_bound`` is then true). A band whose
+  recorded input has less than 1 % of the energy the profile's chirp puts there (a flat or broken
+  setpoint stream, a run cut short) has no gain: ``bandwidth_hz`` is then NaN, which fails its limit.
+  ``gain_max_db`` is the peak gain (resonant peaking), ``gain_min_db`` the lowest, and
+  ``phase_lag_top_deg`` the phase lag of tau_s behind tau_d in the top band (NaN when unexcited).
 """
 
 from __future__ import annotations
@@ -27,6 +41,9 @@ import numpy as np
 from bench.report.series import RunSeries
 
 _DB3 = 10 ** (-3 / 20)
+#: a chirp band counts as excited when its input has at least this share of the profile's energy there
+_MIN_BAND_ENERGY = 0.01
+_TAU_D_FRAME_NM = 32.767  # the TorqueSetpoint frame's TauD range (the bench clips to it)
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
@@ -64,33 +81,105 @@ def step_metrics(t: np.ndarray, y: np.ndarray, t0_s: float, start_nm: float, fin
     return {"settling_time_s": settle, "overshoot_pct": max(over, 0.0)}
 
 
-def tracking_gain(t: np.ndarray, u: np.ndarray, y: np.ndarray, f_lo: float, f_hi: float, n_bands: int = 24):
-    """Frequency response |Y/U| of a chirp run, averaged over log-spaced bands in [f_lo, f_hi].
+def tracking_gain(t: np.ndarray, u: np.ndarray, y: np.ndarray, f_lo: float, f_hi: float, n_bands: int = 24,
+                  u_ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Frequency response Y/U of a chirp run, averaged over log-spaced bands in [f_lo, f_hi].
 
-    Returns (band centre frequencies in Hz, gains). Uses the whole-record spectra with the input's
-    energy as weight in each band: H_band = sum(Y U*) / sum(|U|^2).
+    Returns (band centre frequencies in Hz, complex responses). Uses the whole-record spectra with the
+    input's energy as weight in each band: H_band = sum(Y U*) / sum(|U|^2). A band without input energy
+    (none at all, or less than 1 % of what ``u_ref``, the profile's own input, has there) is NaN.
     """
     dt = float(np.median(np.diff(t)))
-    u = u - np.mean(u)
-    y = y - np.mean(y)
     win = np.hanning(len(u))
-    U = np.fft.rfft(u * win)
-    Y = np.fft.rfft(y * win)
+    U = np.fft.rfft((u - np.mean(u)) * win)
+    Y = np.fft.rfft((y - np.mean(y)) * win)
+    R = None if u_ref is None else np.fft.rfft((u_ref - np.mean(u_ref)) * win)
     f = np.fft.rfftfreq(len(u), dt)
     edges = np.geomspace(f_lo, f_hi, n_bands + 1)
-    fc, g = [], []
+    fc, h = [], []
     for lo, hi in zip(edges[:-1], edges[1:]):
         m = (f >= lo) & (f < hi)
-        pu = np.sum(np.abs(U[m]) ** 2)
-        if not np.any(m) or pu == 0.0:
-            continue
+        if not np.any(m):
+            continue  # narrower than the record's frequency resolution: no band
         fc.append(math.sqrt(lo * hi))
-        g.append(float(np.abs(np.sum(Y[m] * np.conj(U[m]))) / pu))
-    return np.asarray(fc), np.asarray(g)
+        pu = float(np.sum(np.abs(U[m]) ** 2))
+        p_ref = float(np.sum(np.abs(R[m]) ** 2)) if R is not None else pu
+        if not pu > 0.0 or not p_ref > 0.0 or pu < _MIN_BAND_ENERGY * p_ref:
+            h.append(complex(math.nan, math.nan))
+            continue
+        h.append(complex(np.sum(Y[m] * np.conj(U[m])) / pu))
+    return np.asarray(fc), np.asarray(h, dtype=complex)
 
 
-def compute_metrics(series: RunSeries, signal: Any, *, duration_s: float | None = None) -> dict[str, Any]:
-    """All metrics of one run. ``signal`` is the profile's tau_d signal (its ``type`` selects extras)."""
+def chirp_metrics(t: np.ndarray, u: np.ndarray, y: np.ndarray, signal: Any) -> dict[str, Any]:
+    """Bandwidth, peak and lowest gain, top-band phase lag of a chirp run (u = tau_d, y = tau_s)."""
+    f_lo, f_hi = float(signal.f0_hz), float(signal.f1_hz)
+    t0, t1 = float(getattr(signal, "t0_s", 0.0)), float(signal.t1_s)
+    sweep = (t >= t0) & (t <= t1)
+    ts = t[sweep]
+    nan = {"bandwidth_hz": math.nan, "bandwidth_lower_bound": False, "gain_min_db": math.nan,
+           "gain_max_db": math.nan, "phase_lag_top_deg": math.nan}
+    if ts.size < 16:
+        return nan
+    u_ref = np.asarray(signal.evaluate(ts)[0], dtype=float)
+    fc, h = tracking_gain(ts, u[sweep], y[sweep], f_lo, f_hi, u_ref=u_ref)
+    if fc.size == 0:
+        return nan
+    # bands the sweep never reached within the record (cut short, or t1 beyond the run) have no input
+    f_reached = float(signal.instantaneous_freq_hz(float(ts[-1])))
+    edges_lo = fc / (f_hi / f_lo) ** (0.5 / 24)
+    h = np.where(edges_lo * (1 - 1e-9) > max(f_reached, f_lo), complex(math.nan, math.nan), h)
+    g = np.abs(h)
+    excited = np.isfinite(g)
+    out: dict[str, Any] = {}
+    if not excited.all():  # no gain where the input had no energy: no bandwidth either
+        out["bandwidth_hz"], out["bandwidth_lower_bound"] = math.nan, False
+    else:
+        below = np.nonzero(g < _DB3)[0]
+        out["bandwidth_hz"] = float(fc[below[0]]) if below.size else f_hi
+        out["bandwidth_lower_bound"] = not below.size
+    out["gain_min_db"] = float(20 * np.log10(np.min(g))) if excited.all() else math.nan
+    out["gain_max_db"] = float(20 * np.log10(np.max(g))) if excited.all() else math.nan
+    out["phase_lag_top_deg"] = float(-np.degrees(np.angle(h[-1]))) if excited[-1] else math.nan
+    return out
+
+
+def setpoint_metrics(series: RunSeries, signal: Any, period_ticks: int, dt_s: float,
+                     n_ticks: int) -> dict[str, Any]:
+    """Fidelity of the received setpoint stream to the profile's signal, and setpoints missing."""
+    n_sp = (n_ticks + period_ticks - 1) // period_ticks
+    k = series.setpoint_index
+    if k is None or n_sp == 0:
+        return {}
+    v = series.setpoint_tau_d_nm
+    inside = (k >= 0) & (k < n_sp)
+    if not np.any(inside):
+        return {"setpoint_fidelity_max_nm": math.nan, "setpoints_missing": n_sp, "setpoints_missing_fraction": 1.0}
+    ks = k[inside]
+    t = (ks * period_ticks) * dt_s  # BenchFrames.setpoint_value: t = k * m * dt
+    expected = np.clip(np.asarray(signal.evaluate(t)[0], dtype=float), -_TAU_D_FRAME_NM, _TAU_D_FRAME_NM)
+    missing = int(n_sp - np.unique(ks).size)
+    return {"setpoint_fidelity_max_nm": float(np.max(np.abs(v[inside] - expected))),
+            "setpoints_missing": missing, "setpoints_missing_fraction": missing / n_sp}
+
+
+def step_effort_metrics(t: np.ndarray, tau_m: np.ndarray, t0_s: float, settling_s: float) -> dict[str, float]:
+    """Zero-effort share over the step's transient and tau_m chatter in steady state (see module doc)."""
+    if not math.isfinite(settling_s):
+        return {"zero_effort_transient_fraction": math.nan, "tau_m_chatter_rms_nm": math.nan}
+    ok = np.isfinite(tau_m)
+    tr = ok & (t >= t0_s) & (t < t0_s + settling_s)
+    ss = ok & (t >= t0_s + settling_s)
+    zt = float(np.mean(tau_m[tr] == 0.0)) if np.any(tr) else math.nan
+    ch = float(np.sqrt(np.mean((tau_m[ss] - np.mean(tau_m[ss])) ** 2))) if np.sum(ss) > 1 else math.nan
+    return {"zero_effort_transient_fraction": zt, "tau_m_chatter_rms_nm": ch}
+
+
+def compute_metrics(series: RunSeries, signal: Any, *, duration_s: float | None = None,
+                    setpoint_period_ticks: int | None = None, dt_s: float | None = None) -> dict[str, Any]:
+    """All metrics of one run. ``signal`` is the profile's tau_d signal (its ``type`` selects extras);
+    with ``setpoint_period_ticks`` and ``dt_s`` (and ``duration_s``) the setpoint stream is checked
+    against it too."""
     valid = np.isfinite(series.tau_d_nm)
     err = series.tau_s_nm[valid] - series.tau_d_nm[valid]
     m: dict[str, Any] = {"samples": int(valid.sum())}
@@ -99,22 +188,20 @@ def compute_metrics(series: RunSeries, signal: Any, *, duration_s: float | None 
         m.update(_err_stats(series.truth_tau_s_nm - series.truth_tau_d_nm, "true_"))
     kind = getattr(signal, "type", None)
     t_from = float(getattr(signal, "t0_s", 0.0)) if kind == "step" else 0.0
+    tau_m = series.tau_m_nm
     if kind == "step":
         offset = float(getattr(signal, "offset_nm", 0.0))
         m.update(step_metrics(series.t_s, series.tau_s_nm, t_from, offset, offset + float(signal.amplitude_nm)))
-    tau_m = series.tau_m_nm
+        m.update(step_effort_metrics(series.t_s, tau_m, t_from, m["settling_time_s"]))
     sel = (series.t_s >= t_from) & np.isfinite(tau_m)
     m["zero_effort_fraction"] = float(np.mean(tau_m[sel] == 0.0)) if np.any(sel) else math.nan
     has_cmd = np.isfinite(tau_m)
     m["saturated_fraction"] = float(np.mean(series.saturated[has_cmd])) if np.any(has_cmd) else math.nan
     m["ticks_without_command"] = int(np.sum(~has_cmd))
-    if kind == "chirp" and np.sum(valid) > 16:
-        f_lo, f_hi = float(signal.f0_hz), float(signal.f1_hz)
+    if kind == "chirp":
         tv = series.t_s[valid]
-        sweep = (tv >= float(getattr(signal, "t0_s", 0.0))) & (tv <= float(signal.t1_s))
-        fc, g = tracking_gain(tv[sweep], series.tau_d_nm[valid][sweep], series.tau_s_nm[valid][sweep], f_lo, f_hi)
-        below = np.nonzero(g < _DB3)[0]
-        m["bandwidth_hz"] = float(fc[below[0]]) if below.size else f_hi
-        m["bandwidth_lower_bound"] = not below.size
-        m["gain_min_db"] = float(20 * np.log10(np.min(g))) if g.size else math.nan
+        m.update(chirp_metrics(tv, series.tau_d_nm[valid], series.tau_s_nm[valid], signal))
+    if setpoint_period_ticks and dt_s and duration_s is not None and signal is not None:
+        n_ticks = int(round(duration_s / dt_s))
+        m.update(setpoint_metrics(series, signal, setpoint_period_ticks, dt_s, n_ticks))
     return m

@@ -16,7 +16,7 @@ import numpy as np
 
 from bench.control.estimator import theta_delta_from_counts
 from bench.errors import ProtocolError
-from bench.protocol import Verdict
+from bench.protocol import COUNTER_MODULO, Verdict
 from bench.recording.reader import Recording
 
 
@@ -41,6 +41,10 @@ class RunSeries:
     source: str  # "encoders" or "telemetry"
     bad_frames: int = 0  # protected frames on the bus that failed their E2E check
     rejected_by_node: dict[int, int] | None = None  # last heartbeat RejectedFrames of each node
+    #: the valid setpoints received during the run, in arrival order: index k of each in the bench's
+    #: stream (counted from the first one, k = 0, with the gaps the E2E alive counter shows) and TauD
+    setpoint_index: np.ndarray | None = None
+    setpoint_tau_d_nm: np.ndarray | None = None
 
 
 def _unwrap16(prev: int | None, seq: int) -> int:
@@ -52,8 +56,16 @@ def _unwrap16(prev: int | None, seq: int) -> int:
     return prev + delta
 
 
+def tau_d_in_effect(tau_d: Any, tau_d_dot: Any, tau_d_ddot: Any, age_ticks: Any, rate_hz: float) -> Any:
+    """The tau_d a feedforward driver tracks ``age_ticks`` control periods after its setpoint arrived:
+    the setpoint's Taylor expansion, exactly as ``DriverCore._control`` forms it (floats or arrays)."""
+    s = age_ticks * (1.0 / rate_hz)
+    return tau_d + s * (tau_d_dot + 0.5 * s * tau_d_ddot)
+
+
 def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int,
-                   duration_s: float = math.inf, setpoint_period_ticks: int | None = None) -> RunSeries:
+                   duration_s: float = math.inf, setpoint_period_ticks: int | None = None,
+                   feedforward_period_ticks: int | None = None) -> RunSeries:
     """Walk the recorded frames and build the run's per-tick series.
 
     Time zero is the first encoder tick after the first valid setpoint (the profile's t = 0); samples
@@ -62,7 +74,12 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     ``setpoint_period_ticks`` (offline and lockstep runs): setpoint k is in effect for ticks
     [k*m, (k+1)*m), as the lockstep gate guarantees the driver saw it, whatever order two senders'
     frames reached the recorder in. Without it (realtime) the recording's order decides.
+
+    ``feedforward_period_ticks`` (the setpoint period, when the driver runs with feedforward): tau_d
+    in effect is the setpoint extrapolated over the ticks since it arrived (at most this many), as the
+    driver tracks it (:func:`tau_d_in_effect`); without it, the setpoint's value held.
     """
+    ffm = feedforward_period_ticks
     dt = 1.0 / rate_hz
     tau_d = 0.0
     have_setpoint = False
@@ -76,6 +93,11 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     last_tick: int | None = None
     early: dict[int, tuple[float, bool, bool]] = {}
     sp_values: list[float] = []
+    sp_dots: list[tuple[float, float]] = []
+    sp3 = (0.0, 0.0, 0.0)
+    sp_at: int | None = None  # the tick at which the setpoint in effect arrived
+    sp_index: list[int] = []
+    sp_tick: list[int] = []  # encoder ticks seen before each setpoint (its tick is the next one)
     bad_frames = 0
     rejected_by_node: dict[int, int] = {}
     setpoint_rx: dict[int, Any] = {}
@@ -96,11 +118,19 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             rx = setpoint_rx.get(d.node_id)
             if rx is None:
                 rx = setpoint_rx[d.node_id] = codec.e2e_receiver("TorqueSetpoint")
+            before = rx.last_counter
             if rx.check(fr.data, 0.0) is not Verdict.OK:  # repeated / out of sequence: the driver refused it
                 bad_frames += 1
                 continue
             tau_d = float(s["TauD"])
+            # the stream index: the first setpoint is k = 0; a counter step of d means d - 1 were lost
+            step = 1 if before is None or not sp_index else (rx.last_counter - before) % COUNTER_MODULO
+            sp_index.append(sp_index[-1] + step if sp_index else 0)
             sp_values.append(tau_d)
+            sp_tick.append(len(enc_ticks))
+            sp3 = (tau_d, float(s["TauDDot"]), float(s["TauDDdot"]))
+            sp_dots.append(sp3[1:])
+            sp_at = None if last_tick is None else last_tick + 1
             if not have_setpoint:
                 t0_ns = fr.log_time_ns
             have_setpoint = True
@@ -115,7 +145,12 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             if not have_setpoint:
                 continue
             enc_ticks.append(tick)
-            enc_tau_d.append(tau_d)
+            if ffm:
+                if sp_at is None:
+                    sp_at = tick
+                enc_tau_d.append(tau_d_in_effect(*sp3, min(max(tick - sp_at, 0), ffm), rate_hz))
+            else:
+                enc_tau_d.append(tau_d)
             th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
             enc_tau_s.append(k_nm_per_rad * th)
         elif name == "MotorCommand":
@@ -162,13 +197,22 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     tr = np.asarray(truth, dtype=float).reshape(-1, 4)
     if setpoint_period_ticks and ticks.size and sp_values:
         sp = np.asarray(sp_values)
-        k = np.minimum(ticks // setpoint_period_ticks, sp.size - 1)
-        tau_d_arr = sp[k]
+        spd = np.asarray(sp_dots, dtype=float).reshape(-1, 2)
+        m = setpoint_period_ticks
+
+        def in_effect(tk: np.ndarray) -> np.ndarray:
+            k = np.maximum(np.minimum(tk // m, sp.size - 1), 0)
+            if not ffm:
+                return sp[k]
+            return tau_d_in_effect(sp[k], spd[k, 0], spd[k, 1], np.minimum(np.maximum(tk - k * m, 0), ffm), rate_hz)
+
+        tau_d_arr = in_effect(ticks)
         if tr.size:
-            kt = np.minimum(np.round(tr[:, 0] / dt - enc_ticks[0]).astype(np.int64) // setpoint_period_ticks,
-                            sp.size - 1)
-            tr[:, 2] = sp[np.maximum(kt, 0)]
+            tr[:, 2] = in_effect(np.round(tr[:, 0] / dt - enc_ticks[0]).astype(np.int64))
     te = np.asarray(tele, dtype=float).reshape(-1, 4)
+    # setpoints that arrived within the profile's duration (before tick index n_keep of the kept ticks)
+    n_keep = int(np.sum(t_s < duration_s - 0.5 * dt))
+    sp_in = np.asarray(sp_tick, dtype=np.int64) < max(n_keep, 1)
     t_first = enc_ticks[0] * dt if enc_ticks else 0.0
     keep = t_s < duration_s - 0.5 * dt
     t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
@@ -192,4 +236,6 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         bad_frames=bad_frames,
         rejected_by_node=rejected_by_node,
         source=source,
+        setpoint_index=np.asarray(sp_index, dtype=np.int64)[sp_in],
+        setpoint_tau_d_nm=np.asarray(sp_values, dtype=float)[sp_in],
     )

@@ -53,7 +53,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,18 +64,24 @@ from bench.driver.core import FRESH_SLACK_S, DriverConfig, check_param
 from bench.errors import ConfigError
 from bench.profiles import Profile, profile_to_dict
 from bench.profiles.loader import _build as _build_profile
-from bench.protocol import Codec
+from bench.protocol import Codec, frames
 from bench.report import judge as _judge
 from bench.report.judge import Report, judge_metrics
 from bench.report.metrics import compute_metrics
-from bench.report.series import RunSeries
+from bench.report.series import RunSeries, tau_d_in_effect
 from bench.session import BenchFrames, driver_params
 from plant_emulator.disturbances import DisturbanceSet
 from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
 from plant_emulator.models import LockedParams, WeightedLinkParams, equilibrium_state, model_for
 
-__all__ = ["SHARED_FIELDS", "BatchResult", "build_run_profiles", "run_batch"]
+__all__ = ["SHARED_FIELDS", "BatchResult", "SetpointTransform", "build_run_profiles", "run_batch"]
+
+#: A transform of one run's setpoint stream (the mutant hook, :mod:`bench.mutants`): it gets the
+#: bench's table of setpoints (n_sp, 3: tau_d, tau_d_dot, tau_d_ddot for k = 0 .. n_sp-1, a copy) and
+#: the run's profile, and returns the table the bench sends instead and a (n_sp,) bool mask of the
+#: setpoints that reach the driver (the driver holds the last one it got; setpoint 0 must arrive).
+SetpointTransform = Callable[[np.ndarray, Profile], tuple[np.ndarray, np.ndarray]]
 
 #: Fields every run of a batch must share (dotted profile paths).
 SHARED_FIELDS: tuple[str, ...] = (
@@ -287,7 +293,10 @@ class BatchResult:
     wall_s: float = 0.0
     _records: list[tuple[np.ndarray, _Records]] = field(default_factory=list, repr=False)
     _tau_d_truth: np.ndarray | None = field(default=None, repr=False)
+    _sp_tau_d: np.ndarray | None = field(default=None, repr=False)
+    _sp: np.ndarray | None = field(default=None, repr=False)
     _tele_t_s: np.ndarray | None = field(default=None, repr=False)
+    _streams: list[Any] = field(default_factory=list, repr=False)  # per run: _Stream or None
 
     @property
     def n_runs(self) -> int:
@@ -315,7 +324,7 @@ class BatchResult:
     def series(self, i: int) -> RunSeries:
         """The RunSeries of run ``i`` (needs ``keep_series=True``)."""
         rec, j = self._locate(i)
-        return _series_of(self, rec, j, self.profiles[i])
+        return _series_of(self, rec, j, self.profiles[i], i)
 
     def array(self, name: str) -> np.ndarray:
         """``tau_s_nm``, ``tau_m_nm``, ``active``, ``saturated``, ``truth_tau_s_nm`` or ``truth_tau_ext_nm``
@@ -323,7 +332,7 @@ class BatchResult:
         return np.stack([getattr(self.series(i), name) for i in range(self.n_runs)])
 
 
-def _series_of(res: BatchResult, rec: _Records, j: int, p: Profile) -> RunSeries:
+def _series_of(res: BatchResult, rec: _Records, j: int, p: Profile, i: int) -> RunSeries:
     cpr = p.rig.encoders.counts_per_rev
     scale = 2.0 * math.pi / cpr                       # theta_delta_from_counts
     tau_s = p.controller.model.k_nm_per_rad * (rec.dcounts[:, j].astype(np.float64) * scale)  # extract_series
@@ -333,14 +342,34 @@ def _series_of(res: BatchResult, rec: _Records, j: int, p: Profile) -> RunSeries
         tele_t, tele_s, tele_v = res._tele_t_s, rec.tele_tau_s_raw[:, j] * sc, rec.tele_v[:, j].astype(np.float64)
     else:
         tele_t = tele_s = tele_v = np.zeros(0)
+    st = res._streams[i] if res._streams else None
+    m = p.setpoint_decimation
+    ticks = np.arange(res.n_ticks, dtype=np.int64)
+    if st is None:
+        sp_index = np.arange((res.n_ticks + m - 1) // m, dtype=np.int64)
+        sp_tau_d = res._sp_tau_d
+    else:
+        sp_index = np.nonzero(st.received)[0].astype(np.int64)
+        sp_tau_d = st.sent[st.received, 0]
+    if st is None and not p.controller.feedforward:
+        tau_d, truth_tau_d = res.tau_d_nm, res._tau_d_truth
+    else:  # the tau_d the driver tracks (extract_series: the setpoint held, or extrapolated with feedforward)
+        held = res._sp if st is None else st.held
+        held_tick = (ticks // m) * m if st is None else st.held_tick[ticks // m]
+        h = held[ticks // m]
+        if p.controller.feedforward:
+            tau_d = tau_d_in_effect(h[:, 0], h[:, 1], h[:, 2], np.minimum(ticks - held_tick, m), p.controller.rate_hz)
+        else:
+            tau_d = h[:, 0]
+        truth_tau_d = tau_d[:: p.truth_decimation]
     return RunSeries(
-        t_s=res.t_s, tau_d_nm=res.tau_d_nm, tau_s_nm=tau_s,
+        t_s=res.t_s, tau_d_nm=tau_d, tau_s_nm=tau_s,
         tau_m_nm=rec.tau_m_raw[:, j].astype(np.int64) * sc,
         active=(flags & _ACTIVE).astype(bool), saturated=(flags & _SATURATED).astype(bool),
         truth_t_s=res.truth_t_s, truth_tau_s_nm=rec.truth_tau_s_raw[:, j].astype(np.int64) * sc,
-        truth_tau_d_nm=res._tau_d_truth, truth_tau_ext_nm=rec.truth_tau_ext_raw[:, j].astype(np.int64) * sc,
+        truth_tau_d_nm=truth_tau_d, truth_tau_ext_nm=rec.truth_tau_ext_raw[:, j].astype(np.int64) * sc,
         telemetry_t_s=tele_t, telemetry_tau_s_nm=tele_s, telemetry_v=tele_v,
-        commands_without_encoder=0, source="encoders",
+        commands_without_encoder=0, source="encoders", setpoint_index=sp_index, setpoint_tau_d_nm=sp_tau_d,
     )
 
 
@@ -361,6 +390,38 @@ def _setpoint_table(codec: Codec, p: Profile) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class _Stream:
+    """One run's setpoint stream as the driver sees it (only for runs whose stream is transformed)."""
+
+    sent: np.ndarray      # (n_sp, 3): what the bench sent for setpoint k (TauD, TauDDot, TauDDdot decoded)
+    received: np.ndarray  # (n_sp,) bool: setpoint k reached the driver
+    held: np.ndarray      # (n_sp, 3): the setpoint the driver holds during setpoint period k
+    held_tick: np.ndarray  # (n_sp,) int64: the tick at which that held setpoint arrived
+
+
+def _stream(codec: Codec, p: Profile, sp: np.ndarray, transform: SetpointTransform) -> _Stream:
+    """Apply ``transform`` to the bench's setpoint table; what the driver then holds, period by period."""
+    sent, received = transform(sp.copy(), p)
+    sent = np.asarray(sent, dtype=float)
+    received = np.asarray(received, dtype=bool)
+    if sent.shape != sp.shape or received.shape != sp.shape[:1]:
+        raise ConfigError(f"a setpoint transform must return a {sp.shape} table and a ({sp.shape[0]},) mask",
+                          field="setpoint_streams")
+    if sp.shape[0] and not received[0]:
+        raise ConfigError("a setpoint transform must deliver setpoint 0 (it defines the run's t = 0)",
+                          field="setpoint_streams")
+    fid = codec.frame_id("TorqueSetpoint", 1)
+    for k in range(sent.shape[0]):  # what the frame carries (clipped to its range, quantized by the codec)
+        _fid, data = frames.torque_setpoint(codec, *(float(np.clip(v, -lim, lim)) for v, lim in
+                                                      zip(sent[k], (32.767, 1310.71, 131071.0))), 0)
+        d = codec.decode(fid, data).signals
+        sent[k] = (d["TauD"], d["TauDDot"], float(d["TauDDdot"]))
+    last = np.maximum.accumulate(np.where(received, np.arange(received.size), 0))
+    m = p.setpoint_decimation
+    return _Stream(sent, received, sent[last], last.astype(np.int64) * m)
+
+
 def _quantize(codec: Codec, msg: str, sig: str, v: np.ndarray, what: str) -> np.ndarray:
     """Raw integer of a scaled signal exactly as the codec encodes it (round half to even), checked."""
     sg = codec.spec(msg).by_name[sig]
@@ -375,7 +436,7 @@ def _clip(v: np.ndarray, lim: float) -> np.ndarray:
 
 
 def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telemetry: bool,
-                    diverged: np.ndarray) -> _Records:
+                    diverged: np.ndarray, streams: list[_Stream | None]) -> _Records:
     p0 = profiles[0]
     n_runs = len(profiles)
     n_ticks = p0.n_ticks
@@ -438,20 +499,39 @@ def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telem
         rec.tele_v = np.empty((n_tele, n_runs), np.float32)
     sc_m = codec.spec("MotorCommand").by_name["TauM"].scale
     prev_theta = rate = None
-    tau_d = tdd = tddd = 0.0
-    tdd_a: Any = 0.0
-    tddd_a: Any = 0.0
+    tau_d: Any = 0.0
+    tdd: Any = 0.0
+    tddd: Any = 0.0
+    sp_tick: Any = 0
+    inv_rate = 1.0 / dcfg.control_rate_hz  # DriverCore._control: s = ticks since the setpoint * (1 / rate)
+    per_run = any(st is not None for st in streams)
+    if per_run:  # runs with a transformed stream: per-run tables (the others hold the bench's own)
+        n_sp = sp.shape[0]
+        own_tick = np.arange(n_sp, dtype=np.int64) * m
+        held = np.stack([st.held if st is not None else sp for st in streams], axis=0)  # (n_runs, n_sp, 3)
+        held_tick = np.stack([st.held_tick if st is not None else own_tick for st in streams], axis=0)
     diverged_local = np.zeros(n_runs, bool)
     for n in range(n_ticks):
         t = n * dt
         if n % m == 0:  # 1. the setpoint of this tick (read by the driver before encoder n)
-            tau_d, tdd, tddd = (float(v) for v in sp[n // m])
-            if ff_none:
-                tdd_a = tddd_a = 0.0
-            elif ff_all:
-                tdd_a, tddd_a = tdd, tddd
+            k = n // m
+            if per_run:
+                tau_d, tdd, tddd = held[:, k, 0], held[:, k, 1], held[:, k, 2]
+                sp_tick = held_tick[:, k]
             else:
-                tdd_a, tddd_a = np.where(ff, tdd, 0.0), np.where(ff, tddd, 0.0)
+                tau_d, tdd, tddd = (float(v) for v in sp[k])
+                sp_tick = k * m
+        if ff_none:
+            tau_x, tdd_a, tddd_a = tau_d, 0.0, 0.0
+        else:  # DriverCore._control: tau_d extrapolated over the setpoint period (Taylor, 2nd order)
+            age = np.minimum(n - sp_tick, m) if per_run else min(n - sp_tick, m)
+            s_x = age * inv_rate
+            tau_e = tau_d + s_x * (tdd + 0.5 * s_x * tddd)
+            tdd_e = tdd + s_x * tddd
+            if ff_all:
+                tau_x, tdd_a, tddd_a = tau_e, tdd_e, tddd
+            else:
+                tau_x, tdd_a, tddd_a = np.where(ff, tau_e, tau_d), np.where(ff, tdd_e, 0.0), np.where(ff, tddd, 0.0)
         # 2. plant emits encoder n (and truth)
         b = n % _NOISE_BLOCK
         if b == 0:
@@ -486,7 +566,7 @@ def _simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, telem
             if plain.any():  # cutoff inf after the ParamSet: impossible (float32(3e38) travels), kept exact
                 rate = np.where(plain, d, rate)
         prev_theta = theta
-        res = qp.solve(theta, rate, tau_d, tdd_a, tddd_a)
+        res = qp.solve(theta, rate, tau_x, tdd_a, tddd_a)
         raw = np.rint(res.tau_m / sc_m)
         rec.tau_m_raw[n] = raw
         rec.flags[n] = res.active.astype(np.uint8) | (res.saturated.astype(np.uint8) << 1)
@@ -520,7 +600,8 @@ def _spring_torque(x: np.ndarray, params: Any, weighted: bool) -> np.ndarray:
 
 def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[Sequence[str]], *,
               keep_series: bool = False, chunk_size: int = 500, telemetry: bool = False,
-              codec: Codec | None = None) -> BatchResult:
+              codec: Codec | None = None,
+              setpoint_streams: Sequence[SetpointTransform | None] | None = None) -> BatchResult:
     """Simulate ``len(param_sets)`` offline runs of ``base`` with per-run overrides, vectorised.
 
     Args:
@@ -532,6 +613,9 @@ def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[
         chunk_size: runs simulated together (bounds the memory of the per-tick records, see module doc).
         telemetry: also reproduce the DriverTelemetry samples (TauS, V) in the kept series.
         codec: the DBC codec (default: the repository's).
+        setpoint_streams: per run, None (the bench's own stream) or a :data:`SetpointTransform` that
+            breaks the stream the bench sends (the hook of :mod:`bench.mutants`); the run is judged as
+            usual, so its setpoint metrics compare what arrived with the profile's signal.
 
     Returns:
         BatchResult with per-run metrics (``compute_metrics`` on the same series the recording gives),
@@ -554,6 +638,11 @@ def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[
     n_ticks = p0.n_ticks
     dt = p0.controller.dt_s
     sp = _setpoint_table(codec, p0)
+    if setpoint_streams is not None and len(setpoint_streams) != len(profiles):
+        raise ConfigError(f"setpoint_streams has {len(setpoint_streams)} entries for {len(profiles)} runs",
+                          field="setpoint_streams")
+    streams = [None if tf is None else _stream(codec, p, sp, tf)
+               for p, tf in zip(profiles, setpoint_streams or [None] * len(profiles))]
     m = p0.setpoint_decimation
     ticks = np.arange(n_ticks, dtype=np.int64)
     tau_d = sp[ticks // m, 0] if n_ticks else np.zeros(0)
@@ -567,19 +656,24 @@ def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[
                          truth_t_s=truth_ticks * dt - 0.0, metrics=[], reports=[],
                          passed=np.zeros(n_runs, bool), diverged=diverged)
     result._tau_d_truth = tau_d[truth_ticks]
+    result._sp_tau_d = sp[:, 0].copy()
+    result._sp = sp
+    result._streams = streams if any(st is not None for st in streams) else []
     result._tele_t_s = tele_ticks * dt - 0.0
     for start in range(0, n_runs, chunk_size):
         idx = np.arange(start, min(n_runs, start + chunk_size))
         chunk = [profiles[i] for i in idx]
         dv = np.zeros(idx.size, bool)
-        rec = _simulate_chunk(codec, chunk, sp, telemetry, dv)
+        rec = _simulate_chunk(codec, chunk, sp, telemetry, dv, [streams[i] for i in idx])
         diverged[idx] = dv
         for j, i in enumerate(idx):
             p = profiles[i]
             if dv[j]:
                 metrics: dict[str, Any] = {"samples": int(n_ticks), "diverged": True}
             else:
-                metrics = compute_metrics(_series_of(result, rec, j, p), p.setpoint.signal, duration_s=p.duration_s)
+                metrics = compute_metrics(_series_of(result, rec, j, p, int(i)), p.setpoint.signal,
+                                          duration_s=p.duration_s, setpoint_period_ticks=p.setpoint_decimation,
+                                          dt_s=p.controller.dt_s)
             # the same post-processing as bench.report.judge.judge_run (no timing events offline)
             metrics["rejected_frames"] = 0  # a healthy in-process run: no node refuses a frame
             metrics["bad_frames_on_bus"] = 0
