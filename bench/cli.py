@@ -192,6 +192,26 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
     raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
 
 
+@app.command()
+@handle_errors
+def mutants(profile: Annotated[list[str] | None, typer.Option("--profile", help="profile to run the mutants on (repeatable; default: every shipped one)")] = None,
+            only: Annotated[list[str] | None, typer.Option("--only", help="run only this mutant (repeatable)")] = None,
+            set_: SetOpt = None, as_json: JsonOpt = False) -> None:
+    """Mutant matrix: deliberately broken bench variants, offline, judged by each profile's own limits.
+
+    Exit 0 when every unmutated profile passes and every applicable mutant fails (or is exempted by the
+    profile, with its reason), else 1.
+    """
+    import sys
+
+    from bench.mutants.matrix import format_table, matrix_ok, rows_json, run_matrix
+
+    rows = run_matrix(profile or None, only=only, overrides=set_ or (),
+                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
+    typer.echo(rows_json(rows) if as_json else format_table(rows))
+    raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
+
+
 def _register_roles() -> None:
     from bench.driver.cli import drive
     from plant_emulator.cli import emulate

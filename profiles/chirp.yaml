@@ -23,10 +23,21 @@ setpoint:
 # lag, not an amplitude loss: the min-norm QP only enforces V decay at gamma/eps = 330 s^-1
 # (gamma = 1/(1+sqrt3)), so tau_s lags tau_d by ~5 ms, ~40 deg at 20 Hz, while |T| stays
 # above -3 dB through 20 Hz ("no deterioration", Fig. 4). See chirp_ff for the feedforward.
+# Peaking and phase (regression bounds, the paper gives neither): the gain peaks at +0.76..0.93 dB
+# and tau_s lags 36-38 deg in the top band (0..2 ticks of delay); a +1.5 dB bound rejects a
+# resonant loop (a 15 Hz, zeta 0.2 resonance peaks at +5.8 dB and still reads "20 Hz"), and the phase
+# band identifies the controller: a rate estimate low-passed at 10 Hz lags only 19 deg (and tracks this
+# chirp with a smaller error), 1/eps halved lags 72 deg.
 limits:
   bandwidth_hz: ">= 20"
   max_error_nm: "<= 1.6"
   rms_error_nm: "<= 0.35"
+  gain_max_db: "<= 1.5"
+  phase_lag_top_deg: {min: 30, max: 45}
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
@@ -42,3 +53,9 @@ realtime_limits:
   bandwidth_hz: ">= 17"
   max_error_nm: "<= 3.0"
   rms_error_nm: "<= 0.45"
+# Mutants (bench mutants) this profile cannot catch, reviewed: every other mutant must FAIL here.
+mutant_exemptions:
+  - mutant: tau_max_one_third
+    reason: >-
+      the healthy run never commands more than 6.5 N m, below a third of tau_max (10 N m): the
+      mutated run is tick for tick the same run, so no limit can tell them apart

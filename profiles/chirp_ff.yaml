@@ -19,13 +19,22 @@ controller:
 setpoint:
   rate_hz: 1000.0
   signal: {type: chirp, amplitude_nm: 2.0, f0_hz: 0.5, f1_hz: 20.0, t0_s: 0.0, t1_s: 4.0, method: logarithmic}
-# Limits: measured offline rms 0.023 N m, max 0.103 N m, min gain -0.10 dB (1-2 ticks of delay:
-# max 0.109 / 0.106). The residual max comes from the 1 kHz setpoint stream (tau_d held 1 ms
-# between setpoints, 2 N m * 2 pi * 20 Hz * 1 ms ~ 0.25 N m of step per setpoint at 20 Hz).
+# Between the 1 kHz setpoints the driver extrapolates tau_d + tau_d_dot s + tau_d_ddot s^2 / 2
+# (s = time since the setpoint's time; holding tau_d for 1 ms cost up to 2 N m * 2 pi * 20 Hz * 1 ms
+# ~ 0.25 N m at 20 Hz, a 0.103 N m max error). Measured offline, 0 / 1 / 2 ticks of delay:
+# rms 0.0129 / 0.0130 / 0.0132 N m, max 0.032 / 0.032 / 0.037 N m, peak gain +0.05..0.08 dB, min gain
+# -0.10 dB. The max is now the encoder: one count of 2^18 is 7.2 mN m of spring torque and the rate
+# estimate turns counts into tau_m chatter (the true spring torque's max error is 0.029 N m; with
+# exact states the extrapolation reaches ~0.005 N m). Bounds: ~35 % over the worst of them.
 limits:
   bandwidth_hz: ">= 20"
-  max_error_nm: "<= 0.15"
-  rms_error_nm: "<= 0.04"
+  max_error_nm: "<= 0.05"
+  rms_error_nm: "<= 0.018"
+  gain_max_db: "<= 0.5"
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
@@ -35,3 +44,9 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
+# Mutants (bench mutants) this profile cannot catch, reviewed: every other mutant must FAIL here.
+mutant_exemptions:
+  - mutant: tau_max_one_third
+    reason: >-
+      the healthy run never commands more than 4.37 N m, below a third of tau_max (10 N m): the
+      mutated run is tick for tick the same run, so no limit can tell them apart

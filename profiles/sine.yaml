@@ -23,6 +23,10 @@ setpoint:
 limits:
   rms_error_nm: "<= 0.08"
   max_error_nm: "<= 0.15"
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
@@ -38,3 +42,9 @@ timeouts:
 realtime_limits:
   rms_error_nm: "<= 0.15"
   max_error_nm: "<= 2.5"
+# Mutants (bench mutants) this profile cannot catch, reviewed: every other mutant must FAIL here.
+mutant_exemptions:
+  - mutant: tau_max_one_third
+    reason: >-
+      the healthy run never commands more than 5.61 N m, below a third of tau_max (10 N m): the
+      mutated run is tick for tick the same run, so no limit can tell them apart

@@ -16,11 +16,17 @@ controller:
 setpoint:
   rate_hz: 1000.0
   signal: {type: square, amplitude_nm: 3.0, freq_hz: 1.0, offset_nm: 0.0, duty: 0.5}
-# Limits: the rms (0.46-0.47 N m offline, 0..2 ticks delay) is dominated by the 6 N m jumps
-# themselves; p95 (0.023 N m) measures tracking between edges. ~30 % / 2x margin.
+# Limits: the rms (0.459-0.471 N m offline, 0..2 ticks delay) is dominated by the 6 N m jumps
+# themselves, so it measures how fast the edges are taken: 0.52 leaves 10 % over the delays and
+# rejects a third of the torque limit (0.553: a slower, saturated edge). p95 (0.023 N m) measures
+# tracking between edges (2x margin).
 limits:
-  rms_error_nm: "<= 0.6"
+  rms_error_nm: "<= 0.52"
   p95_error_nm: "<= 0.05"
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second

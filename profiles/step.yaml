@@ -26,13 +26,22 @@ setpoint:
   signal: {type: step, amplitude_nm: 5.0, t0_s: 0.05, offset_nm: 0.0}
 # Limits: measured offline (bench sim) at 1/eps = 900, and with controller.transport_delay_ticks=1
 # and 2 (realtime latency): settling 11.6 / 13.2 / 15.6 ms, overshoot 1.4 / 3.8 / 6.3 %, rms
-# 0.56 N m (it includes the 5 N m jump itself), zero-effort 11-18 % of the ticks after the step (Fig. 2/3:
-# the QP exerts no effort while the natural dynamics meet the CLF condition).
+# 0.56 N m (it includes the 5 N m jump itself). Fig. 2 (the QP exerts no effort while the natural
+# dynamics meet the CLF condition) is measured where it is claimed, over the transient from the step
+# to settling: tau_m is exactly 0 on 81 / 64 / 50 % of those ticks (with a third of the torque limit,
+# the saturated rise leaves 33 %). Holding 5 N m afterwards, tau_m chatters (encoder quantisation
+# through the rate estimate; exact states give a constant 5 N m): rms 2.35 / 1.88 / 1.85 N m about
+# its mean. These are regression bounds (the paper gives no number for either).
 limits:
   settling_time_s: "<= 0.025"
   overshoot_pct: "<= 10"
   rms_error_nm: "<= 0.75"
-  zero_effort_fraction: ">= 0.05"
+  zero_effort_transient_fraction: ">= 0.4"
+  tau_m_chatter_rms_nm: "<= 3.0"
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second

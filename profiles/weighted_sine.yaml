@@ -30,12 +30,19 @@ disturbances:
      shape: half_sine, t_start_s: 0.5, t_end_s: 3.5}
 # Limits: the paper's claims (Sect. VI): "error of less than 0.2 N m throughout operation, more
 # often ... below 0.1 N m". Measured offline: max 0.156 N m, 75.6 % of ticks below 0.1 N m (0..2
-# ticks of delay: max <= 0.161, >= 74.7 %). The pushes barely matter (without them: 0.157, 73.9 %):
-# the error is the constant-tau_d lag on a 1 Hz sine that drives the pendulum (natural frequency
-# 0.9 Hz) into large swings. "More often" is a majority; 0.65 leaves ~10 points of margin.
+# ticks of delay: max <= 0.161, >= 74.9 %, rms 0.072-0.073 N m). The pushes barely matter (without
+# them: 0.157, 73.9 %): the error is the constant-tau_d lag on a 1 Hz sine that drives the pendulum
+# (natural frequency 0.9 Hz) into large swings. "More often" is a majority; the regression bounds
+# 0.70 (~5 points of margin) and rms 0.08 N m (~10 %) reject a rate estimate low-passed at 10 Hz
+# (66.6 %, rms 0.084 N m), which the paper's 0.2 N m alone does not.
 limits:
   max_error_nm: "<= 0.2"
-  fraction_below_0p1_nm: ">= 0.65"
+  fraction_below_0p1_nm: ">= 0.70"
+  rms_error_nm: "<= 0.08"
+  # setpoint stream: every setpoint of the profile arrived, each within the frame's 1 mN m rounding
+  # (0.5 mN m) of the signal regenerated from this profile (a flat, late or lossy stream fails)
+  setpoint_fidelity_max_nm: "<= 0.001"
+  setpoints_missing: "== 0"
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
@@ -45,3 +52,9 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
+# Mutants (bench mutants) this profile cannot catch, reviewed: every other mutant must FAIL here.
+mutant_exemptions:
+  - mutant: tau_max_one_third
+    reason: >-
+      the healthy run never commands more than 7.41 N m, below a third of tau_max (10 N m): the
+      mutated run is tick for tick the same run, so no limit can tell them apart
