@@ -24,10 +24,11 @@ setpoint:
 # (gamma = 1/(1+sqrt3)), so tau_s lags tau_d by ~5 ms, ~40 deg at 20 Hz, while |T| stays
 # above -3 dB through 20 Hz ("no deterioration", Fig. 4). See chirp_ff for the feedforward.
 # Peaking and phase (regression bounds, the paper gives neither): the gain peaks at +0.76..0.93 dB
-# and tau_s lags 36-38 deg in the top band (0..2 ticks of delay); a +1.5 dB bound rejects a
-# resonant loop (a 15 Hz, zeta 0.2 resonance peaks at +5.8 dB and still reads "20 Hz"), and the phase
-# band identifies the controller: a rate estimate low-passed at 10 Hz lags only 19 deg (and tracks this
-# chirp with a smaller error), 1/eps halved lags 72 deg.
+# and tau_s lags 36.5-36.8 deg while the chirp sweeps 17-20 Hz (0..2 ticks of delay; 36.2 deg for
+# the same chirp over 2 s); a +1.5 dB bound rejects a resonant loop (a 15 Hz, zeta 0.2 resonance
+# peaks at +5.8 dB and still reads "20 Hz"), and the phase band identifies the controller: a rate
+# estimate low-passed at 10 Hz lags only 8 deg (and tracks this chirp with a smaller error), 1/eps
+# halved lags 60 deg.
 limits:
   bandwidth_hz: ">= 20"
   max_error_nm: "<= 1.6"

@@ -216,3 +216,114 @@ def test_judge_counts_rejected_frames_in_the_recording(tmp_path):
         injected = w.frames_written - len(rec.frames)
     assert injected > 0
     assert judge_recording(damaged).metrics["rejected_frames"] >= injected
+
+
+# ------------------------------------------------------------------ chirps that must not pass
+CHIRP_LIMITS = load_profile("chirp").limits
+
+
+def _chirp_limit_results(m):
+    rep = judge_metrics(m, tuple(lim for lim in CHIRP_LIMITS if lim.metric in ("bandwidth_hz", "gain_max_db")), "c")
+    return {r.limit.metric: r.passed for r in rep.results}
+
+
+def test_chirp_without_input_energy_has_no_bandwidth_and_fails():
+    sig, s = _lag_series(200.0)
+    flat = series(s.t_s, np.zeros(s.t_s.size), np.zeros(s.t_s.size))  # the setpoint stream stayed at 0
+    m = compute_metrics(flat, sig)
+    assert math.isnan(m["bandwidth_hz"]) and m["bandwidth_lower_bound"] is False
+    assert math.isnan(m["gain_max_db"]) and math.isnan(m["phase_lag_top_deg"])
+    assert _chirp_limit_results(m) == {"bandwidth_hz": False, "gain_max_db": False}
+    # the profile's own signal with no amplitude: nothing to measure either (the reference is empty)
+    zero = Chirp(amplitude_nm=0.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=0.0, method="logarithmic")
+    assert math.isnan(compute_metrics(flat, zero)["bandwidth_hz"])
+
+
+def test_chirp_cut_short_has_no_bandwidth():
+    sig, s = _lag_series(200.0)
+    half = s.t_s < 2.0  # the sweep only reached ~3 Hz
+    cut = series(s.t_s[half], s.tau_d_nm[half], s.tau_s_nm[half])
+    assert math.isnan(compute_metrics(cut, sig)["bandwidth_hz"])
+
+
+def _second_order(u: np.ndarray, fs: float, fn_hz: float, zeta: float) -> np.ndarray:
+    """y'' + 2 zeta wn y' + wn^2 y = wn^2 u, integrated finely (10 substeps per sample, u held)."""
+    wn = 2 * math.pi * fn_hz
+    h = 1.0 / fs / 10
+    y = np.empty_like(u)
+    x0 = x1 = 0.0
+    for i, v in enumerate(u):
+        y[i] = x0
+        for _ in range(10):
+            a = wn * wn * (v - x0) - 2 * zeta * wn * x1
+            x1 += h * a
+            x0 += h * x1
+    return y
+
+
+def test_resonant_loop_reads_full_bandwidth_but_fails_on_peaking():
+    sig, s = _lag_series(200.0)
+    y = _second_order(s.tau_d_nm, 1000.0, 15.0, 0.2)
+    m = compute_metrics(series(s.t_s, s.tau_d_nm, y), sig)
+    peak_db = -20 * math.log10(2 * 0.2 * math.sqrt(1 - 0.2**2))  # +8.1 dB at the resonance
+    assert m["bandwidth_hz"] == 20.0 and m["bandwidth_lower_bound"] is True  # the old verdict: "20 Hz"
+    assert 4.0 < m["gain_max_db"] <= peak_db + 0.5  # band-averaged: below the sharp peak, far above 1.5
+    assert _chirp_limit_results(m) == {"bandwidth_hz": True, "gain_max_db": False}
+
+
+@pytest.mark.parametrize("delay_ms", [0.0, 2.0, 5.0])
+def test_top_band_phase_lag_of_a_pure_delay(delay_ms):
+    sig, s = _lag_series(200.0)
+    fs = 1000.0
+    d = int(round(delay_ms * fs / 1000))
+    y = np.concatenate([np.zeros(d), s.tau_d_nm[: s.t_s.size - d]])
+    m = compute_metrics(series(s.t_s, s.tau_d_nm, y), sig)
+    # the top band is [20 / 40**(1/24), 20] Hz = [17.1, 20] Hz: a delay lags 360 f delay there
+    assert 360 * 17.1 * delay_ms / 1000 - 0.5 <= m["phase_lag_top_deg"] <= 360 * 20 * delay_ms / 1000 + 0.5
+
+
+# ------------------------------------------------------------------ Fig. 2 metrics where they are claimed
+def test_step_transient_zero_effort_and_steady_state_chatter_by_hand():
+    t = np.round(np.arange(12) * 0.1, 10)
+    y = np.array([0, 0, 0, 5, 9, 10.5, 10, 10, 10, 10, 10, 10.0])  # settles at 0.6 (2 % band: 9.8..10.2)
+    tau_m = np.array([0, 0, 30, 0, 0, 0, -2, 4, -2, 4, -2, 4.0])
+    m = compute_metrics(series(t, np.where(t >= 0.2, 10.0, 0.0), y, tau_m), Step(amplitude_nm=10.0, t0_s=0.2))
+    assert m["settling_time_s"] == pytest.approx(0.4)
+    # transient t in [0.2, 0.6): 30, 0, 0, 0 -> 3 of 4 zero
+    assert m["zero_effort_transient_fraction"] == pytest.approx(3 / 4)
+    # steady state t >= 0.6: -2, 4, -2, 4, -2, 4 -> mean 1, rms about it 3
+    assert m["tau_m_chatter_rms_nm"] == pytest.approx(3.0)
+    never = compute_metrics(series(t, np.where(t >= 0.2, 10.0, 0.0), np.zeros(12), tau_m), Step(10.0, 0.2))
+    assert math.isnan(never["zero_effort_transient_fraction"]) and math.isnan(never["tau_m_chatter_rms_nm"])
+
+
+# ------------------------------------------------------------------ setpoint fidelity
+def _sp_series(index, values, n_ticks=20):
+    s = series(np.arange(n_ticks) * 2e-4, np.zeros(n_ticks), np.zeros(n_ticks))
+    return RunSeries(**{**s.__dict__, "setpoint_index": np.asarray(index), "setpoint_tau_d_nm": np.asarray(values, float)})
+
+
+def test_setpoint_fidelity_and_missing_by_hand():
+    sig = Chirp(amplitude_nm=2.0, f0_hz=5.0, f1_hz=20.0, t1_s=1.0)
+    k = np.arange(4)
+    good = np.round(np.asarray(sig.evaluate(k * 5 * 2e-4)[0]), 3)  # setpoint k at t = k * m * dt, 1 mN m
+    kw = dict(duration_s=20 * 2e-4, setpoint_period_ticks=5, dt_s=2e-4)
+    m = compute_metrics(_sp_series(k, good), sig, **kw)
+    assert m["setpoint_fidelity_max_nm"] <= 0.0005 and m["setpoints_missing"] == 0
+    m = compute_metrics(_sp_series(k, np.full(4, good[0])), sig, **kw)  # flat: off by the signal's swing
+    assert m["setpoint_fidelity_max_nm"] == pytest.approx(np.max(np.abs(good - good[0])), abs=5e-4)
+    assert m["setpoint_fidelity_max_nm"] > 0.1
+    m = compute_metrics(_sp_series([0, 2], good[[0, 2]]), sig, **kw)  # 1 and 3 never arrived
+    assert m["setpoints_missing"] == 2 and m["setpoints_missing_fraction"] == 0.5
+    assert m["setpoint_fidelity_max_nm"] <= 0.0005
+    m = compute_metrics(_sp_series([], []), sig, **kw)
+    assert math.isnan(m["setpoint_fidelity_max_nm"]) and m["setpoints_missing"] == 4
+    rep = judge_metrics(m, load_profile("sine").limits, "x")
+    assert {r.limit.metric for r in rep.results if not r.passed} >= {"setpoint_fidelity_max_nm", "setpoints_missing"}
+
+
+def test_series_numbers_setpoints_by_their_alive_counter():
+    frs = _frames_with_setpoints([0, 1, 3, 4, 6], [1.0, 2.0, 4.0, 5.0, 7.0])  # 2 and 5 lost on the bus
+    s = _series_of(frs)
+    assert list(s.setpoint_index) == [0, 1, 3, 4, 6]
+    assert list(s.setpoint_tau_d_nm) == [1.0, 2.0, 4.0, 5.0, 7.0]

@@ -28,7 +28,8 @@ setpoint in effect):
   recorded input has less than 1 % of the energy the profile's chirp puts there (a flat or broken
   setpoint stream, a run cut short) has no gain: ``bandwidth_hz`` is then NaN, which fails its limit.
   ``gain_max_db`` is the peak gain (resonant peaking), ``gain_min_db`` the lowest, and
-  ``phase_lag_top_deg`` the phase lag of tau_s behind tau_d in the top band (NaN when unexcited).
+  ``phase_lag_top_deg`` the phase lag of tau_s behind tau_d while the chirp sweeps the top band
+  (a least-squares fit on the chirp's own phase; NaN when unexcited).
 """
 
 from __future__ import annotations
@@ -140,8 +141,31 @@ def chirp_metrics(t: np.ndarray, u: np.ndarray, y: np.ndarray, signal: Any) -> d
         out["bandwidth_lower_bound"] = not below.size
     out["gain_min_db"] = float(20 * np.log10(np.min(g))) if excited.all() else math.nan
     out["gain_max_db"] = float(20 * np.log10(np.max(g))) if excited.all() else math.nan
-    out["phase_lag_top_deg"] = float(-np.degrees(np.angle(h[-1]))) if excited[-1] else math.nan
+    out["phase_lag_top_deg"] = _top_phase_lag_deg(ts, u[sweep], y[sweep], signal) if excited[-1] else math.nan
     return out
+
+
+def _top_phase_lag_deg(t: np.ndarray, u: np.ndarray, y: np.ndarray, signal: Any, n_bands: int = 24) -> float:
+    """Phase lag of y behind u where the chirp sweeps the top band, in degrees (positive: y lags).
+
+    Both are fitted by least squares to ``a sin(phi) + b cos(phi) + c`` with the chirp's own phase
+    ``phi(t)`` (from the profile's signal) over the samples whose instantaneous frequency lies in the
+    top band; the lag is the difference of the two fitted phases (so the setpoints' own hold cancels).
+    """
+    f_lo, f_hi = float(signal.f0_hz), float(signal.f1_hz)
+    top = np.asarray(signal.instantaneous_freq_hz(t)) >= f_hi / (f_hi / f_lo) ** (1.0 / n_bands)
+    if np.sum(top) < 16 or signal.amplitude_nm == 0:
+        return math.nan
+    tt = t[top]
+    tau, tau_dot, _ = signal.evaluate(tt)
+    a = float(signal.amplitude_nm)
+    sin_phi = (np.asarray(tau) - float(signal.offset_nm)) / a
+    cos_phi = np.asarray(tau_dot) / (a * 2.0 * math.pi * np.asarray(signal.instantaneous_freq_hz(tt)))
+    basis = np.stack([sin_phi, cos_phi, np.ones_like(tt)], axis=1)
+    (au, bu, _), *_ = np.linalg.lstsq(basis, u[top], rcond=None)
+    (ay, by, _), *_ = np.linalg.lstsq(basis, y[top], rcond=None)
+    lag = math.degrees(math.atan2(bu, au) - math.atan2(by, ay))
+    return float((lag + 180.0) % 360.0 - 180.0)
 
 
 def setpoint_metrics(series: RunSeries, signal: Any, period_ticks: int, dt_s: float,
