@@ -10,7 +10,8 @@ is the ODE of the theorem integrated with a fine fixed step):
 * outer controller (43), the same for both models: the feedback-linearising PD (14) on
   ``y = q - q_ref(t)``, ``u_d = M (q_ref'' - Kp y - Kd y') + H(q, q')``, with a smooth reference
   ``q_ref(t) = A sin(2 pi f t)`` (so ``y'' = -Kp y - Kd y'`` on the rigid model (39));
-* motor controller (44): ``ResClfQp`` (min-norm RES-CLF QP (36), Q = I) on the spring deflection
+* motor controller: the form of (44) with mu from the min-norm RES-CLF QP, i.e. ``ResClfQp``
+  (closed form (36), Q = I) on the spring deflection
   ``q_m - q`` with ``tau_d = u_d`` and the feedforward ``tau_d_dot = d u_d/dt`` computed
   *analytically along the trajectory*: ``u_d' = M (q_ref''' - Kp y' - Kd y'') + m g l cos(q) q' +
   c_v q''`` with ``q''`` taken from the full-order model's own joint equation (37) at the current state
@@ -18,6 +19,19 @@ is the ODE of the theorem integrated with a fine fixed step):
   which depends on the motor torque being computed (an algebraic loop); its omission perturbs the
   error dynamics ``e'' = mu + w`` like the unmodelled ``-k q''`` term of (40) does, by a bounded ``w``.
 * rigid model: ``plant_emulator.models.rigid_link`` (39) driven by the same ``u_d``.
+
+Hypothesis gap (read before citing the slope as "Theorem 1 holds"): the theorem assumes
+``mu_eps(z)`` in the set K-bar_eps(z) of (28) (a subset of K_eps(z), (20)), twice differentiable and
+Lipschitz. The controller run here is the min-norm solution (36) of the motor QP: whenever the QP is
+active (psi0 > 0) it puts mu on the boundary of the constraint of (35) and, as the review of issue 13
+found, outside the set the theorem assumes; it is also only Lipschitz (a kink where the constraint
+becomes active). So this study measures, empirically, that the *implemented* controller behaves as
+the theorem predicts (max |y_full - y_rigid| shrinks like O(eps)); it is not an instance of the
+theorem's hypotheses, and a slope near 1 is evidence, not a proof, for this controller.
+
+Rig parameters: the paper gives no numbers for J, b, k; the defaults (k = 300 N m/rad, J = 0.025
+kg m^2, b = 1 N m s/rad, ``bench.profiles.schema.Rig``) are this project's choice of a plausible
+geared SEA, and only the 10 lb / 1 ft link is the paper's.
 
 The run starts at rest, link hanging, spring relaxed (``tau_s = 0``) while ``u_d(0) != 0``: the
 motor error ``e(0) = -u_d(0)`` is the boundary layer of Tikhonov's theorem, which is what makes the
@@ -159,7 +173,8 @@ def sweep(cfg: TheoremConfig, p: WeightedLinkParams | None = None) -> dict:
             f"J={p.J_kgm2:g}, b={p.b_nms:g}",
             "outer_controller": f"feedback-linearising PD on y=q-q_ref, Kp={cfg.kp}, Kd={cfg.kd}",
             "reference": f"q_ref = {cfg.ref_amplitude_rad} sin(2 pi {cfg.ref_freq_hz} t) rad",
-            "motor_controller": "ResClfQp (36), Q=I, no saturation, tau_d=u_d, "
+            "motor_controller": "(44) with mu = min-norm ResClfQp (36) (not in the K-bar_eps of Theorem 1's "
+            "hypothesis when active), Q=I, no saturation, tau_d=u_d, "
             + ("tau_d_dot analytic along the trajectory, tau_d_ddot=0" if cfg.feedforward else "no feedforward"),
             "integration": f"RK4, controller inside each stage, dt={cfg.dt_s:g} s, {cfg.duration_s:g} s, "
             "exact states (no CAN, no encoders)",
