@@ -8,10 +8,11 @@ from typing import Any
 from bench.report.judge import Report
 
 _ORDER = ("rms_error_nm", "max_error_nm", "p95_error_nm", "fraction_below_0p1_nm", "rms_true_error_nm",
-          "max_true_error_nm", "settling_time_s", "overshoot_pct", "bandwidth_hz", "zero_effort_fraction",
+          "max_true_error_nm", "settling_time_s", "overshoot_pct", "bandwidth_hz", "gain_max_db", "gain_min_db",
+          "phase_lag_top_deg", "zero_effort_transient_fraction", "tau_m_chatter_rms_nm", "zero_effort_fraction",
           "saturated_fraction", "achieved_rate_hz", "late_cycle_pct", "latency_p50_us", "latency_p99_us",
           "latency_max_us", "skipped_ticks", "rejected_frames", "frames_per_s", "bus_load_classic_1m_pct",
-          "bus_load_fd_1m_5m_pct")
+          "bus_load_fd_1m_5m_pct", "setpoint_fidelity_max_nm", "setpoints_missing")
 
 
 def _fmt(v: Any) -> str:
