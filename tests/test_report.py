@@ -327,3 +327,6 @@ def test_series_numbers_setpoints_by_their_alive_counter():
     s = _series_of(frs)
     assert list(s.setpoint_index) == [0, 1, 3, 4, 6]
     assert list(s.setpoint_tau_d_nm) == [1.0, 2.0, 4.0, 5.0, 7.0]
+    # 3 lost in a row: the driver refuses the next one (out of sequence), the index still counts them
+    s = _series_of(_frames_with_setpoints([0, 1, 5, 6], [1.0, 2.0, 6.0, 7.0]))
+    assert list(s.setpoint_index) == [0, 1, 6] and list(s.setpoint_tau_d_nm) == [1.0, 2.0, 7.0]

@@ -97,6 +97,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     sp3 = (0.0, 0.0, 0.0)
     sp_at: int | None = None  # the tick at which the setpoint in effect arrived
     sp_index: list[int] = []
+    sp_k = 0
     sp_tick: list[int] = []  # encoder ticks seen before each setpoint (its tick is the next one)
     bad_frames = 0
     rejected_by_node: dict[int, int] = {}
@@ -119,13 +120,16 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             if rx is None:
                 rx = setpoint_rx[d.node_id] = codec.e2e_receiver("TorqueSetpoint")
             before = rx.last_counter
-            if rx.check(fr.data, 0.0) is not Verdict.OK:  # repeated / out of sequence: the driver refused it
+            verdict = rx.check(fr.data, 0.0)
+            # the stream index: the first setpoint is k = 0; a counter step of d means d - 1 were lost
+            # (a jump the receiver refuses as out of sequence still moves the index)
+            if before is not None and verdict in (Verdict.OK, Verdict.WRONG_SEQUENCE):
+                sp_k += (rx.last_counter - before) % COUNTER_MODULO
+            if verdict is not Verdict.OK:  # repeated / out of sequence: the driver refused it
                 bad_frames += 1
                 continue
             tau_d = float(s["TauD"])
-            # the stream index: the first setpoint is k = 0; a counter step of d means d - 1 were lost
-            step = 1 if before is None or not sp_index else (rx.last_counter - before) % COUNTER_MODULO
-            sp_index.append(sp_index[-1] + step if sp_index else 0)
+            sp_index.append(sp_k)
             sp_values.append(tau_d)
             sp_tick.append(len(enc_ticks))
             sp3 = (tau_d, float(s["TauDDot"]), float(s["TauDDdot"]))

@@ -33,7 +33,11 @@ failed) and carried on with a zero state; the single run would stop with an enco
 Per run may differ: controller eps_inv, tau_max, model J/b/k, feedforward, rate_cutoff_hz,
 transport_delay_ticks, timeouts; rig J/b/k, link parameters, initial_spring_torque_nm; encoder
 seeds and noise; disturbances (runs are grouped by identical disturbance lists; each group costs
-one vectorised evaluation per RK stage, so many distinct lists are slow); limits, name.
+one vectorised evaluation per RK stage, so many distinct lists are slow); limits, name; and the
+setpoint stream (``setpoint_streams``: a transform of what the bench sends and which setpoints reach
+the driver, the hook of :mod:`bench.mutants`; the driver holds the last one it got).
+With feedforward the driver's tau_d is extrapolated over the setpoint period exactly as
+``DriverCore._control`` does it (s = ticks since the setpoint arrived, at most one period).
 Must be equal (ConfigError naming the field): see :data:`SHARED_FIELDS`.
 
 Memory: the loop keeps compact per-tick records for the runs of one chunk, time-major:
