@@ -129,11 +129,14 @@ def _progress_printer():
 @app.command()
 @handle_errors
 def report(recording: Annotated[Path, typer.Argument(help="a run's MCAP recording")], png: PngOpt = None,
-           as_json: JsonOpt = False) -> None:
+           as_json: JsonOpt = False,
+           profile: Annotated[str | None, typer.Option("--profile", help="judge against this profile (name or path) instead of the attached one")] = None) -> None:
     """Judge a recording again, from the recording alone (its profile, DBC and frames)."""
+    from bench.profiles import load_profile
     from bench.report.judge import judge_recording
 
-    raise typer.Exit(_emit_report(judge_recording(recording, png=png), None, as_json))
+    prof = load_profile(profile) if profile is not None else None
+    raise typer.Exit(_emit_report(judge_recording(recording, png=png, profile=prof), None, as_json))
 
 
 @app.command()

@@ -330,3 +330,16 @@ def test_series_numbers_setpoints_by_their_alive_counter():
     # 3 lost in a row: the driver refuses the next one (out of sequence), the index still counts them
     s = _series_of(_frames_with_setpoints([0, 1, 5, 6], [1.0, 2.0, 6.0, 7.0]))
     assert list(s.setpoint_index) == [0, 1, 6] and list(s.setpoint_tau_d_nm) == [1.0, 2.0, 7.0]
+
+
+def test_flat_run_rejudged_against_the_shipped_profile_fails(tmp_path):
+    """bench sim sine --set setpoint.signal.amplitude_nm=0 tracks its own (flat) stream perfectly; judged
+    against the shipped sine, its setpoints are 3 N m off the signal."""
+    flat = load_profile("sine", ["duration_s=0.3", "setpoint.signal.amplitude_nm=0"])
+    path = simulate(flat, tmp_path / "flat.mcap").path
+    assert judge_recording(path).passed
+    shipped = load_profile("sine", ["duration_s=0.3"])
+    rep = judge_recording(path, profile=shipped)
+    failed = {r.limit.metric for r in rep.results if not r.passed}
+    assert failed == {"setpoint_fidelity_max_nm"}
+    assert rep.metrics["setpoint_fidelity_max_nm"] == pytest.approx(3.0 * math.sin(2 * math.pi * 0.25), abs=1e-3)

@@ -119,14 +119,17 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
     )
 
 
-def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Report:
-    """Judge one recording against its profile's limits; write the plot to ``png`` if given."""
-    return judge_run(read_recording(path), png=png)
+def judge_recording(path: str | Path, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
+    """Judge one recording against its profile's limits; write the plot to ``png`` if given.
+
+    ``profile``: judge against this profile (its signal and limits) instead of the attached one, e.g.
+    to check that a run recorded with a modified profile did follow the shipped one."""
+    return judge_run(read_recording(path), png=png, profile=profile)
 
 
-def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
+def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
     """Judge a recording (read from a file, or the frames a run just recorded)."""
-    profile = recording_profile(rec)
+    profile = profile or recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
     metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
