@@ -70,6 +70,11 @@ class SessionObserver:
             return codec.check_e2e(name, data, node_id, 0)
         return False
 
+    def freshness_of(self, name: str, node_id: int) -> int | None:
+        """Frame count of the last valid frame of an extended stream (None: none yet)."""
+        rx = self._rx.get((name, node_id))
+        return None if rx is None else rx.last_freshness
+
     def valid_frame(self, arbitration_id: int, data: bytes) -> bool:
         """:meth:`valid` for a raw frame (False for an id the DBC does not know)."""
         try:
