@@ -14,7 +14,7 @@ import timeit
 
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from bench.protocol import Codec, bus_load, profile2_crc
+from bench.protocol import Codec, bus_load, e2e_context, e2e_crc, frames, profile2_crc
 
 
 def _sample(codec: Codec, name: str) -> dict:
@@ -60,9 +60,20 @@ def main() -> None:
         print(f"{name:16s} {_us(enc, n):9.2f} {_us(lambda: codec.decode(fid, data), n):9.2f} "
               f"{_us(ct_enc, n):8.2f} {_us(lambda: m.decode(data), n):8.2f} {_us(ct_full, n):10.2f}")
     payload = bytes(range(8))
+    ctx = e2e_context(65, 1, 0x21, 0x230)
     print(f"CRC profile 2: table {_us(lambda: profile2_crc(payload, 17), n):.2f} us, "
-          f"cantools compute_profile2_crc {_us(lambda: compute_profile2_crc(payload, 17), n):.2f} us")
-    print(f"check_e2e: {_us(lambda: codec.check_e2e('TorqueSetpoint', payload), n):.2f} us")
+          f"cantools compute_profile2_crc {_us(lambda: compute_profile2_crc(payload, 17), n):.2f} us; "
+          f"with the 4-byte context: table {_us(lambda: e2e_crc(payload, ctx), n):.2f} us")
+    print(f"check_e2e (plain stream): {_us(lambda: codec.check_e2e('EncoderFeedback', payload), n):.2f} us")
+    sp = [frames.torque_setpoint(codec, 1.0, 0.0, 0.0, k, session=0x0121)[1] for k in range(n)]
+
+    def stream() -> None:  # n frames of a 12-bit freshness stream, in sequence, through a fresh receiver
+        rx = codec.e2e_receiver("TorqueSetpoint", session=0x0121)
+        for data in sp:
+            rx.check(data, 0.0)
+
+    per = min(timeit.repeat(stream, number=1, repeat=5)) / n * 1e6
+    print(f"E2EReceiver.check (12-bit freshness stream, in sequence): {per:.2f} us")
 
     # Bench traffic: 5 kHz loop (EncoderFeedback + MotorCommand per tick), setpoints at 1 kHz,
     # telemetry and truth at 500 Hz, 3 heartbeats at 10 Hz. All 8-byte standard frames.
