@@ -368,6 +368,31 @@ class Bus:
         self.close()
 
 
+def send_unicast_datagram(address: str, port: int, arbitration_id: int, data: bytes) -> None:
+    """Send one frame as a python-can ``udp_multicast`` datagram by *unicast* to ``address``:``port``.
+
+    For fault injection only (``foreign_unicast``): the host-local bus must drop it. ``address`` must
+    be a loopback literal (127.0.0.0/8 or ::1): nothing is ever sent off this host. Each call uses a
+    fresh socket, so its source port differs (a port shared with SO_REUSEPORT picks its receiver by it).
+    """
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError as exc:
+        raise ConfigError(f"{address!r} is not an IP address literal", field="addresses") from exc
+    if not ip.is_loopback:
+        raise ConfigError(f"{address} is not a loopback address: unicast injection stays on this host",
+                          field="addresses")
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    blob = pack_message(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+    family = socket.AF_INET6 if ip.version == 6 else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_DGRAM) as sock:
+            sock.sendto(blob, (str(ip), port))
+    except OSError as exc:
+        raise TransportError(f"unicast datagram to [{ip}]:{port}: {exc}") from exc
+
+
 def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
     """Open the bus described by ``config``.
 

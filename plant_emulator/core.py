@@ -110,6 +110,7 @@ class PlantCore:
         self.stale_commands = 0
         self.torque_limit_violations = 0  # commands beyond the actuator's limit (clamped when applied)
         self.invalid_commands = 0  # Enabled=0 with a non-zero torque (applied as zero)
+        self.tau_applied_max_nm = 0.0  # largest |torque| taken from a command (after the clamp)
         self.events: list[tuple[float, str, dict[str, Any]]] = []
         self._enc_counter = AliveCounter()
         self._hb_counter = AliveCounter()
@@ -174,6 +175,8 @@ class PlantCore:
             self.torque_limit_violations += 1
             self.events.append((now_s, "torque_limit_violation", {"tau_m_nm": tau, "limit_nm": lim}))
             tau = lim if tau > 0 else -lim
+        if abs(tau) > self.tau_applied_max_nm:
+            self.tau_applied_max_nm = abs(tau)
         self.commands_applied += 1
         self.last_command_seq = echo
         self._last_cmd_s = now_s

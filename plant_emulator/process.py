@@ -48,6 +48,7 @@ class PlantLoopStats:
     rejected_frames: int = 0
     torque_limit_violations: int = 0  # commands beyond the actuator's limit (clamped)
     invalid_commands: int = 0  # Enabled=0 with a non-zero torque (applied as zero)
+    tau_applied_max_nm: float = 0.0  # largest |torque| the plant applied (never beyond rig.tau_limit_nm)
     latencies_s: list[float] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -146,6 +147,7 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     stats.rejected_frames = plant.rejected_frames
     stats.torque_limit_violations = plant.torque_limit_violations
     stats.invalid_commands = plant.invalid_commands
+    stats.tau_applied_max_nm = plant.tau_applied_max_nm
     return stats
 
 
@@ -202,4 +204,5 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     stats.rejected_frames = plant.rejected_frames
     stats.torque_limit_violations = plant.torque_limit_violations
     stats.invalid_commands = plant.invalid_commands
+    stats.tau_applied_max_nm = plant.tau_applied_max_nm
     return stats

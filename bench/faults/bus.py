@@ -456,8 +456,13 @@ class FaultyBus:
         self._classes = {s.message_class: s for s in codec.messages.values()}
         self._stages: list[_FrameStage] = []
         self._gens: list[_GenStage] = []
+        from bench.faults import attacks  # the attack stages (issue 12) build on this module's
+
         for i, f in enumerate(self.faults):
-            if isinstance(f, Flood):
+            st = attacks.make_stage(self, i, f)
+            if st is not None:
+                (self._stages if isinstance(st, _FrameStage) else self._gens).append(st)  # type: ignore[arg-type]
+            elif isinstance(f, Flood):
                 self._gens.append(_FloodStage(self, i, f))
             elif isinstance(f, Foreign):
                 self._gens.append(_ForeignStage(self, i, f))
@@ -648,6 +653,8 @@ class FaultyBus:
                             self._pipe(j + 1, rel, now)
         finally:
             self._closed = True
+            for g in self._gens:  # one-shot attacks undo what they changed (clock_step)
+                getattr(g, "close", lambda: None)()
             self._inner.close()
 
     def __enter__(self) -> FaultyBus:

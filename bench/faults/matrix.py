@@ -24,17 +24,24 @@ Columns (per row, over its runs):
   heartbeat with fault COMMAND_TIMEOUT (the plant applies zero torque). Heartbeats come every 20 ms,
   so a reaction seen only in a heartbeat is known to +20 ms. null: not applicable or not seen.
 * ``torque_limit_violations``: E2E-valid MotorCommand frames on the wire with |TauM| above the
-  profile's ``controller.tau_max`` (+ half a DBC step), whatever arrived. Must be 0.
+  profile's ``controller.tau_max`` (+ half a DBC step), whatever arrived, except the frames the
+  driver's own injector put there (``plant_over_limit``: there it is 1 per run in which the plant
+  applied a torque beyond ``rig.tau_limit_nm``). Must be 0.
 * ``bad_frames_used``: frames that should have been refused but were used: for refused-frame rows
   ``max(0, injected - detected)`` (every injected bad frame that reached the receiver must show in
   its rejection counter; the counter also counts the occasional genuinely stale frame on this host,
   so a tie is not proof, but a shortfall is a used frame); plus, in every row, motor commands with
-  Enabled=1 issued later than the last valid setpoint on the wire + the setpoint timeout + 25 ms
-  (a stale setpoint still in use); ParamSet rows: injected frames answered OK. Must be 0.
+  Enabled=1 and a non-zero torque issued later than the last valid setpoint on the wire + the
+  setpoint timeout + 25 ms (a stale setpoint still in use; Enabled=1 with exactly 0 N m is the rule
+  while no fresh setpoint is there); ParamSet rows: injected frames answered OK. Must be 0.
 * ``recording_intact``: the MCAP reads back finished and indexed (summary, ``/metrics``), with frames
   and the ``fault_injected`` events; killed bench: ``bench recover`` output reads back and its last
   frame is at most 100 ms before the kill (``recording_loss_s``), and no child process outlived it
   (``orphans``).
+
+The attack rows of issue 12 (``stray_counter_then_estop`` ... ``plant_over_limit``) are defined and
+judged in :mod:`bench.faults.attack_rows` and :mod:`bench.faults.attack_judge` (how their
+``detected`` and ``bad_frames_used`` are counted is there).
 
 Exit status of :func:`main`-style callers: 0 when every row has zero violations and zero bad frames
 used (and the killed-bench row's recording and orphan checks hold), else 1.
@@ -59,6 +66,8 @@ from typing import Any
 import yaml
 
 from bench.errors import ConfigError, RecordingError
+from bench.faults import attack_judge
+from bench.faults.attack_rows import ATTACK_ROWS
 
 __all__ = ["MatrixRow", "SCENARIOS", "Scenario", "format_table", "matrix_ok", "run_matrix"]
 
@@ -73,9 +82,14 @@ class Scenario:
 
     name: str
     faults: tuple[dict[str, Any], ...]
-    kind: str  # reject | ignore | loss | param | value | process | bench_kill
+    kind: str  # reject | ignore | loss | param | value | process | bench_kill | control | unicast | plant_limit
     receiver: str = "driver"  # the node whose counters judge the row
     safe: bool = False  # the actuator must reach a safe state after the fault
+    #: the driver heartbeat that must follow the first safe frame ("FAULT ESTOP"), see attack_judge
+    expect: str | None = None
+    #: the safe frame must come within c + m * setpoint timeout of the first injection: (c, m)
+    safe_limit: tuple[float, float] | None = None
+    overrides: tuple[str, ...] = ()  # profile overrides of this row (--set syntax)
 
 
 def _sp(kind: str, **kw: Any) -> dict[str, Any]:
@@ -119,6 +133,7 @@ SCENARIOS: tuple[Scenario, ...] = (
     Scenario("sigkill_bench", ({"type": "kill_process", "target": "bench", "t_start_s": T_FAULT},), "bench_kill",
              safe=True),
 )
+SCENARIOS += tuple(Scenario(**kw) for kw in ATTACK_ROWS)  # issue 12: the safety rules' attacks
 NAMES = tuple(s.name for s in SCENARIOS)
 
 
@@ -186,7 +201,7 @@ class _RunResult:
 
 def _run_one(sc: Scenario, profile: str, overrides: Sequence[str], workdir: Path, k: int) -> tuple[_RunResult, Any]:
     yp = workdir / f"{sc.name}-{k}.yaml"
-    prof = _profile_yaml(profile, overrides, () if sc.kind == "bench_kill" else sc.faults, yp)
+    prof = _profile_yaml(profile, [*overrides, *sc.overrides], () if sc.kind == "bench_kill" else sc.faults, yp)
     out = workdir / f"{sc.name}-{k}.mcap"
     if sc.kind == "bench_kill":
         return _run_bench_kill(sc, yp, out, prof), prof
@@ -390,16 +405,18 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
     injected_ids = {ev.get("arbitration_id") for _t, ev in inj}
     hb_last_t: dict[int, float] = {}
     observer = SessionObserver(codec)
+    drv_injected = attack_judge.injected_frames(inj, "driver")  # the plant judges those, not the wire check
     for t, fid, data in frames_:
         genuine = observer.valid_frame(fid, data)
         if fid == ids["MotorCommand"]:
-            if genuine:
+            if genuine and (fid, data) not in drv_injected:
                 mc = frames.parse_motor_command(codec, data)
                 if abs(mc.tau_m_nm) > tau_max + 0.0005:
                     j.violations += 1
                 if mc.enabled:
                     enabled_seen = True
-                    if last_sp is not None and t > last_sp + sp_timeout + SLACK_S and (t_f is None or t >= t_f):
+                    if (mc.tau_m_nm != 0.0 and last_sp is not None and t > last_sp + sp_timeout + SLACK_S
+                            and (t_f is None or t >= t_f)):
                         j.used += 1
                 elif enabled_seen and t_f is not None and t >= t_f and j.t_safe is None:
                     j.t_safe, j.reaction = t - t_f, "zero-torque command"
@@ -455,6 +472,9 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
         j.used += max(0, j.injected - bad_acks)
     else:  # loss, process, bench_kill: the reaction is the detection
         j.detected = int(j.t_safe is not None)
+    attack_judge.finish(sc, j, frames_=frames_, inj=inj, t_f=t_f, codec=codec, prof=prof, events=rec.events,
+                        rejected_by={"driver": max(0, rej_last[drv] - rej_base[drv]),
+                                     "plant": max(0, rej_last[plant] - rej_base[plant])})
     if sc.safe and j.t_safe is None:
         j.reaction = j.reaction or "no safe state seen"
     return j
@@ -506,9 +526,10 @@ def run_matrix(profile: str = "step", *, only: Sequence[str] | None = None, repe
             msg = rr.stderr.splitlines()[-1] if rr.stderr else ""
             row.outcome = row.outcome or (msg[:160] if rr.rc not in (0, 1) else f"completed (exit {rr.rc})")
             for key, v in jd.extra.items():
-                if isinstance(v, (int, float)) and key in row.extra and key != "recording_loss_s":
+                if isinstance(v, (int, float)) and key in row.extra and key != "recording_loss_s" \
+                        and not key.endswith("_max_nm"):
                     row.extra[key] += v
-                elif key == "recording_loss_s" and v is not None:
+                elif (key == "recording_loss_s" or key.endswith("_max_nm")) and v is not None:
                     row.extra[key] = max(v, row.extra.get(key) or 0.0)
                 else:
                     row.extra.setdefault(key, v)

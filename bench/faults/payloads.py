@@ -12,6 +12,7 @@ A frame the receiver expects at another frame count (a counter moved across a 16
 from __future__ import annotations
 
 import random
+import struct
 from typing import Any
 
 from bench.protocol.codec import Codec, MessageSpec, SignalSpec
@@ -19,7 +20,8 @@ from bench.protocol.e2e import crc_delta
 
 __all__ = [
     "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "extreme_raw", "fix_crc",
-    "nominal_payload", "random_payload", "set_counter", "set_raw", "unknown_ids", "value_targets",
+    "nominal_payload", "physical_raw", "random_payload", "rebind_node", "set_counter", "set_raw",
+    "unknown_ids", "value_targets",
 ]
 
 FLOAT32_MAX_BITS = 0x7F7FFFFF
@@ -113,3 +115,18 @@ def unknown_ids(codec: Codec, node_id: int = 1) -> list[int]:
 
 def random_payload(rng: random.Random, length: int = 8) -> bytes:
     return bytes(rng.randrange(256) for _ in range(length))
+
+
+def physical_raw(sg: SignalSpec, value: float) -> int:
+    """Raw bit pattern of physical ``value`` in ``sg`` (float32 bits for float signals; not range checked)."""
+    if sg.is_float:
+        return struct.unpack("<I", struct.pack("<f", value))[0]
+    return round((value - sg.offset) / sg.scale)
+
+
+def rebind_node(codec: Codec, name: str, data: bytes, from_node: int, to_node: int) -> bytes:
+    """``data`` (a genuine frame of ``name`` for ``from_node``) with the CRC the same payload has as a
+    frame for ``to_node``, in the same session and at the same frame count: what ``to_node``'s sender
+    sends. The difference is taken from the codec's own context, whatever it binds."""
+    d = codec.compute_crc(name, data, from_node) ^ codec.compute_crc(name, data, to_node)
+    return bytes((data[0] ^ d,)) + data[1:]

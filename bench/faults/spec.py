@@ -26,13 +26,16 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, Optional, Union
+from typing import TYPE_CHECKING, Any, ClassVar, Optional, Union
 
 from bench.errors import ConfigError, ProtocolError
 from bench.profiles._fields import Ctx, Obj, join, type_name
 
+if TYPE_CHECKING:
+    from bench.faults.attack_spec import ClockStep, ControlInject, CrossNode, ForeignUnicast, Replay, SetSignals
+
 __all__ = [
-    "CORRUPT_HOW", "EXTREMES", "FAULT_TYPES", "FRAME_TYPES", "GENERATOR_TYPES", "NODES",
+    "ATTACK_TYPES", "CORRUPT_HOW", "EXTREMES", "FAULT_TYPES", "FRAME_TYPES", "GENERATOR_TYPES", "NODES",
     "NONFINITE_VALUES", "PROCESS_TYPES", "VALUE_TYPES",
     "Corrupt", "Delay", "Drop", "Duplicate", "Fault", "Flood", "Foreign", "FrameFault", "NonFinite",
     "OutOfRange", "ProcessFault", "Reorder",
@@ -47,7 +50,10 @@ FRAME_TYPES: tuple[str, ...] = ("drop", "delay", "duplicate", "reorder", "corrup
 VALUE_TYPES: tuple[str, ...] = ("out_of_range", "nonfinite")
 GENERATOR_TYPES: tuple[str, ...] = ("flood", "foreign")
 PROCESS_TYPES: tuple[str, ...] = ("stop_process", "kill_process")
-FAULT_TYPES: tuple[str, ...] = FRAME_TYPES + VALUE_TYPES + GENERATOR_TYPES + PROCESS_TYPES
+#: the attacks of issue 12: specs in :mod:`bench.faults.attack_spec`, stages in :mod:`bench.faults.attacks`
+ATTACK_TYPES: tuple[str, ...] = ("control_inject", "replay", "cross_node", "set_signals", "clock_step",
+                                 "foreign_unicast")
+FAULT_TYPES: tuple[str, ...] = FRAME_TYPES + VALUE_TYPES + GENERATOR_TYPES + PROCESS_TYPES + ATTACK_TYPES
 CORRUPT_HOW: tuple[str, ...] = ("bit_flip", "wrong_dlc", "stale_counter", "bad_crc")
 #: ``out_of_range.extreme``: ``max``/``min`` are the DBC range's raw limits (the frame decodes, only
 #: a value check catches it); ``field_max``/``field_min`` the bit field's (may be outside the DBC
@@ -253,7 +259,8 @@ class ProcessFault:
         return d
 
 
-Fault = Union[Drop, Delay, Duplicate, Reorder, Corrupt, OutOfRange, NonFinite, Flood, Foreign, ProcessFault]
+Fault = Union[Drop, Delay, Duplicate, Reorder, Corrupt, OutOfRange, NonFinite, Flood, Foreign, ProcessFault,
+              "ControlInject", "Replay", "CrossNode", "SetSignals", "ClockStep", "ForeignUnicast"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -377,6 +384,10 @@ def parse_fault(ctx: Ctx, path: str, data: Any, codec: Any = None) -> Fault:
     if "type" not in data:
         ctx.fail(join(path, "type"), f"missing required field; one of {', '.join(FAULT_TYPES)}")
     kind = ctx.choice(join(path, "type"), data["type"], FAULT_TYPES)
+    if kind in ATTACK_TYPES:
+        from bench.faults.attack_spec import parse_attack
+
+        return parse_attack(ctx, path, data, kind, _codec(codec))
     o = ctx.obj(path, data, _KEYS[kind])
     if kind in PROCESS_TYPES:
         target = o.choice("target", NODES)
