@@ -242,8 +242,8 @@ class Bus:
                           is_fd=self.config.fd and len(data) > 8)
         try:
             self._bus.send(msg)
-        except can.CanError as exc:
-            raise TransportError(f"send 0x{arbitration_id:03X} on {self.config.describe()}: {exc}") from exc
+        except Exception as exc:  # noqa: BLE001 - a backend may raise anything (CanError, OSError, NameError...)
+            raise TransportError(f"send 0x{arbitration_id:03X} on {self.config.describe()}: {_why(exc)}") from exc
         if self._echoes is not None:
             self._echoes.append((arbitration_id, bytes(data)))
 
@@ -254,8 +254,8 @@ class Bus:
         while True:
             try:
                 msg = self._bus.recv(timeout_s)
-            except can.CanError as exc:
-                raise TransportError(f"receive on {self.config.describe()}: {exc}") from exc
+            except Exception as exc:  # noqa: BLE001 - see send
+                raise TransportError(f"receive on {self.config.describe()}: {_why(exc)}") from exc
             if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 return None
             frame = _frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
@@ -358,7 +358,7 @@ class Bus:
             self._raw = None
         try:
             self._bus.shutdown()
-        except can.CanError:
+        except Exception:  # noqa: BLE001 - closing a broken backend must not hide the first error
             pass
 
     def __enter__(self) -> Bus:
@@ -393,6 +393,16 @@ def send_unicast_datagram(address: str, port: int, arbitration_id: int, data: by
         raise TransportError(f"unicast datagram to [{ip}]:{port}: {exc}") from exc
 
 
+def _why(exc: BaseException) -> str:
+    """One line about a backend's exception: its text, or its type when it has none / is a bug."""
+    text = " ".join(str(exc).split())
+    if isinstance(exc, (can.CanError, OSError)) and text:
+        return text
+    hint = " (is the interface's vendor library installed?)" if isinstance(exc, (NameError, ImportError,
+                                                                                  AttributeError)) else ""
+    return f"{type(exc).__name__}: {text or 'no message'}{hint}"
+
+
 def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
     """Open the bus described by ``config``.
 
@@ -414,8 +424,8 @@ def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
                 kwargs["data_bitrate"] = config.data_bitrate
     try:
         bus = can.Bus(interface=config.interface, channel=config.channel, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
-        raise TransportError(f"cannot open {config.describe()}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - e.g. NameError from a backend whose vendor library is missing
+        raise TransportError(f"cannot open {config.describe()}: {_why(exc)}") from exc
     _tune_socket(bus, config)
     try:
         return Bus(bus, config, receive_own=receive_own)
