@@ -13,15 +13,17 @@ import yaml
 from bench.errors import ConfigError
 from bench.profiles._fields import Ctx
 from bench.profiles.schema import Profile, build_profile
+from bench.resources import shipped_dir
 
 OVERRIDE_SOURCE = "<override>"
-#: The repository's ``profiles/`` directory (this file is bench/profiles/loader.py).
-PACKAGE_PROFILES_DIR = Path(__file__).resolve().parents[2] / "profiles"
+#: The shipped profiles: the installed package's copy, or the checkout's ``profiles/``.
+PACKAGE_PROFILES_DIR = shipped_dir("profiles")
 _MAX_BYTES = 1 << 20
 
 
 def profile_dirs() -> list[Path]:
-    """Where profile names are looked up, in order: ``./profiles`` then the repository's ``profiles/``."""
+    """Where profile names are looked up, in order: ``./profiles`` (a user's own win by name), then the
+    shipped ones."""
     dirs = [Path.cwd() / "profiles", PACKAGE_PROFILES_DIR]
     out: list[Path] = []
     for d in dirs:

@@ -50,6 +50,7 @@ from typing import Any, NamedTuple
 import cantools
 
 from bench.errors import ProtocolError
+from bench.resources import shipped_dir
 from bench.protocol.e2e import E2EReceiver, e2e_context, e2e_crc
 
 __all__ = ["Codec", "Decoded", "MessageSpec", "SignalSpec", "default_dbc_path"]
@@ -126,13 +127,13 @@ class MessageSpec:
 
 
 def default_dbc_path() -> Path:
-    """Where the DBC is: ``$SEA_BENCH_DBC``, else ``<repo>/dbc/sea_bench.dbc`` next to the package
-    (editable installs), else ``./dbc/sea_bench.dbc`` or the same under any parent of the cwd."""
+    """Where the DBC is: ``$SEA_BENCH_DBC``, else the shipped one (the installed package's copy, or
+    ``<repo>/dbc/sea_bench.dbc`` in a checkout: :func:`bench.resources.shipped_dir`), else
+    ``./dbc/sea_bench.dbc`` or the same under any parent of the cwd."""
     env = os.environ.get(_ENV_DBC)
     if env:
         return Path(env)
-    here = Path(__file__).resolve()
-    candidates = [p / "dbc" / _DBC_NAME for p in here.parents]
+    candidates = [shipped_dir("dbc") / _DBC_NAME]
     cwd = Path.cwd().resolve()
     candidates += [p / "dbc" / _DBC_NAME for p in (cwd, *cwd.parents)]
     for c in candidates:
