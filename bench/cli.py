@@ -104,6 +104,7 @@ def run(
     opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png)
     if not as_json:
         echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
+    echo_err(f"bench: listen with: {cfg.listen_command()}")
     outcome = run_on_bus(prof, opts, progress=_progress_printer() if is_tty() and not as_json else None)
     if outcome.aborted:
         echo_err(f"error: run aborted: {outcome.aborted}; driver disabled, children stopped; recording: {out}")

@@ -25,6 +25,7 @@ loopback device), so a datagram addressed to the group was sent by a process on 
 
 from __future__ import annotations
 
+import inspect
 import ipaddress
 import os
 import select
@@ -108,6 +109,19 @@ class BusConfig:
             s += f" FD (data {self.data_bitrate or '?'} bit/s)"
         return s
 
+    def listen_command(self) -> str:
+        """The python-can command that records this bus beside a run (``python -m can.logger ...``)."""
+        args = ["python", "-m", "can.logger", "-i", self.interface, "-c", self.channel]
+        if self.bitrate:
+            args += ["-b", str(self.bitrate)]
+        if self.fd:
+            args += ["--fd"]
+        if self.data_bitrate:
+            args += ["--data_bitrate", str(self.data_bitrate)]
+        if self.port is not None:  # python-can's bus options; hop_limit 0 keeps anything it sends on this host
+            args += ["--bus-kwargs", f"port={self.port}", "hop_limit=0"]
+        return " ".join(args)
+
     def cli_args(self) -> list[str]:
         """The options that make a child process open the same bus."""
         args = ["--interface", self.interface, "--channel", self.channel]
@@ -120,6 +134,13 @@ class BusConfig:
         if self.data_bitrate:
             args += ["--data-bitrate", str(self.data_bitrate)]
         return args
+
+
+def python_can_default_port() -> int:
+    """The port python-can's ``udp_multicast`` bus uses when none is given (read from python-can)."""
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    return int(inspect.signature(UdpMulticastBus.__init__).parameters["port"].default)
 
 
 def host_local_channel(token: int | None = None) -> tuple[str, int]:
@@ -190,8 +211,8 @@ def resolve_bus_config(
             chan, auto_port = host_local_channel()
             port = port if port is not None else auto_port
         _check_host_local(str(chan))
-        if port is None:  # a given group without a port: derive the port from the group, as fresh runs do
-            port = _PORT_BASE + int(ipaddress.ip_address(str(chan))) % _PORT_SPAN
+        if port is None:  # a given group without a port: python-can's own default, so its tools meet the run
+            port = python_can_default_port()
         if not 1024 <= port <= 65535:
             raise ConfigError(f"port {port} out of range 1024..65535", field="--port")
     elif chan is None:
