@@ -92,6 +92,8 @@ def run(
     output: OutOpt = None,
     as_json: JsonOpt = False,
     png: PngOpt = None,
+    live: Annotated[bool, typer.Option("--live", help="serve the run live to Foxglove (WebSocket, 127.0.0.1:8765)")] = False,
+    live_at: Annotated[str | None, typer.Option("--live-at", help="HOST:PORT of the live view (implies --live; a non-loopback host serves the LAN)")] = None,
 ) -> None:
     """Run PROFILE over CAN: plant emulator and motor driver as child processes (or --attach), recorded and judged."""
     from bench.profiles import load_profile
@@ -101,7 +103,13 @@ def run(
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     out = output or default_output(prof, "attached" if attach else mode)
-    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png)
+    from bench.live import parse_address
+
+    live_addr = parse_address(live_at) if (live or live_at is not None) else None
+    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png, live=live_addr)
+    if live_addr is not None:
+        echo_err(f"bench: live view on ws://{live_addr[0]}:{live_addr[1]} (Foxglove: open a WebSocket connection; "
+                 "layout docs/foxglove/sea-bench-layout.json)")
     if not as_json:
         echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
     echo_err(f"bench: listen with: {cfg.listen_command()}")

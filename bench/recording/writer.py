@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -126,6 +126,8 @@ class RunWriter:
         self.frames_written = 0
         self.kept_frames: list[RawFrame] | None = [] if keep_frames else None
         self.kept_events: list[tuple[int, dict[str, Any]]] = []
+        #: called as listener(kind, **fields) for every event written (e.g. the live view)
+        self.event_listeners: list[Callable[..., None]] = []
         # capture mode (realtime runs): frames are kept in memory and written every
         # CAPTURE_BATCH frames as one compact binary message on /can/capture; the per-frame /can/raw
         # and decoded topics are written by close(). A recorder on a loaded 2-core host spends ~3x
@@ -222,6 +224,8 @@ class RunWriter:
         obj = {"kind": kind, **fields}
         self._put(self._event_ch, log_time_ns, obj)
         self.kept_events.append((log_time_ns, obj))
+        for listener in self.event_listeners:
+            listener(kind, **fields)
 
     def close(self, metrics: Mapping[str, Any] | None = None) -> None:
         """Write the metrics (if any), the summary and the index; close the file."""

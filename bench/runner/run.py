@@ -87,6 +87,8 @@ class RunOptions:
     pin_cpus: bool = True
     #: called as hook(fraction_done, {child name: pid}) while streaming (fault injection, tests)
     hook: Callable[[float, dict[str, int]], None] | None = None
+    #: serve the run live over the Foxglove WebSocket protocol at (host, port) (see bench/live.py)
+    live: tuple[str, int] | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("realtime", "lockstep"):
@@ -139,6 +141,7 @@ class _Session:
         self.silence_s = HEARTBEAT_SILENCE_S
         self._next_flush = 0.0
         self.flush_period_s: float | None = None
+        self.live: Any = None  # a bench.live.LiveView when the run is watched live
 
     def send(self, frame: tuple[int, bytes]) -> None:
         """Record what is queued, then send and record the frame: the recording's order is the
@@ -147,6 +150,8 @@ class _Session:
         went on the wire."""
         self.drain()
         self.bus.send(*frame)
+        if self.live is not None:  # the bench's own frames (setpoints) are part of the view too
+            self.live.frame(*frame)
         if frame[0] == self._sp_id:
             if self.t_first_setpoint is None:
                 self.t_first_setpoint = time.time()
@@ -199,6 +204,8 @@ class _Session:
     def _take(self, fr) -> None:
         fid, data = fr.arbitration_id, fr.data
         self.writer.frame(int(fr.timestamp_s * 1e9), fid, data)
+        if self.live is not None:
+            self.live.frame(fid, data)
         if fid == self._enc_id:
             self.ticks_since_start += self._streaming
         elif fid == self._cmd_id:
@@ -324,10 +331,16 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     s: _Session | None = None
     fault_files: dict[str, tuple[Path, Path]] = {}
     pfaults: ProcessFaults | None = None
+    live: Any = None
     try:
         raw_bus = open_bus(opts.bus)
         bus = wrap_bench_bus(_WireTap(raw_bus, writer), profile, codec, writer, opts.driver_node_id)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
+        if opts.live is not None:
+            from bench.live import LiveView
+
+            live = s.live = LiveView(codec, opts.live, driver_node_id=opts.driver_node_id)
+            writer.event_listeners.append(live.event)
         if opts.mode == "realtime":
             s.flush_period_s = FLUSH_PERIOD_S
         if not opts.attach:
@@ -374,6 +387,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         children.stop()
         if bus is not None:
             bus.close()
+        if live is not None:
+            live.close()
     merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
     shutil.rmtree(workdir, ignore_errors=True)  # child stderr was quoted in any abort message
