@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
@@ -387,6 +388,36 @@ def _parse_q(ctx: Ctx, path: str, v: Any) -> Optional[tuple[tuple[float, float],
     return (m[0], m[1])  # type: ignore[return-value]
 
 
+def _f32(v: float) -> float:
+    """``v`` as the float32 a ParamSet frame carries it."""
+    return struct.unpack("<f", struct.pack("<f", v))[0] if math.isfinite(v) and abs(v) < 3.4e38 else v
+
+
+def _driver_range(ctx: Ctx, path: str, param: str, value: float) -> None:
+    """A value the driver receives as ParamSet ``param`` must be in the driver's range (the one table of
+    ranges is :data:`bench.driver.core.PARAMS`), as the float32 it travels as: a profile that validates
+    is never refused by the driver."""
+    _field, lo, hi, _kind = DRIVER_PARAMS[param]
+    v = _f32(value)
+    if not lo <= v <= hi:
+        ctx.fail(path, f"{value:g} is outside the driver's range {lo:g} .. {hi:g} (parameter {param})")
+
+
+def _check_driver_ranges(ctx: Ctx, o: Obj, mo: Obj, c: Controller) -> None:
+    _driver_range(ctx, o.at("eps_inv"), "EPS_INV", c.eps_inv)
+    if math.isfinite(c.tau_max):
+        _driver_range(ctx, o.at("tau_max"), "TAU_MAX", c.tau_max)
+    if math.isfinite(c.rate_cutoff_hz):
+        _driver_range(ctx, o.at("rate_cutoff_hz"), "RATE_CUTOFF", c.rate_cutoff_hz)
+    for key, param in (("J_kgm2", "MODEL_J"), ("b_nms", "MODEL_B"), ("k_nm_per_rad", "MODEL_K")):
+        # a model value left null is the rig's: then the rig's field is the one to blame
+        path = mo.at(key) if mo.data.get(key) is not None else f"rig.{key}"
+        _driver_range(ctx, path, param, getattr(c.model, key))
+    if c.Q is not None:
+        for (i, j), param in (((0, 0), "Q11"), ((0, 1), "Q12"), ((1, 1), "Q22")):
+            _driver_range(ctx, join(join(o.at("Q"), i), j), param, c.Q[i][j])
+
+
 def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
     o = ctx.obj(
         "controller",
@@ -403,7 +434,7 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
     if min(tau_max, TAU_MAX_LIMIT_NM) > rig.tau_limit_nm + 1e-9:
         ctx.fail(o.at("tau_max"), f"{tau_max:g} N m is above rig.tau_limit_nm = {rig.tau_limit_nm:g} N m: the driver "
                  "could command more torque than the actuator has")
-    return Controller(
+    ctrl = Controller(
         eps_inv=o.number("eps_inv", gt=0.0, le=_BIG),
         tau_max=tau_max,
         feedforward=o.boolean("feedforward", False),
@@ -413,6 +444,8 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         Q=_parse_q(ctx, o.at("Q"), o.raw("Q", None)),
         model=model,
     )
+    _check_driver_ranges(ctx, o, mo, ctrl)
+    return ctrl
 
 
 def _parse_setpoint(ctx: Ctx, data: Any, ctrl: Controller) -> Setpoint:
