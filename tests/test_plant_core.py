@@ -297,3 +297,23 @@ def test_transport_delay_recovery_after_timeout_does_not_apply_expired_torque():
     p.emit()
     drv.send(p, 0.0)  # due on tick 14
     assert advance_checked(p, 0.0)  # tick 12: nothing valid is due yet: zero torque
+
+
+def test_command_still_queued_when_the_timeout_fires_is_never_applied():
+    """Delay (10 ticks) longer than the timeout (1 ms = 5 ticks): the 10 N m command is still in the
+    delay queue when the watchdog fires (tick 6); fresh commands from tick 8 on must not release it
+    on tick 10, when it would have been due."""
+    p = make(transport_delay_ticks=10)
+    drv = Driver()
+    p.emit()
+    drv.send(p, 10.0)  # due on tick 10
+    for _ in range(8):
+        assert advance_checked(p, 0.0)  # nothing due yet, then timed out: zero torque
+    assert p.command_timeouts == 1
+    for n in range(8, 18):  # fresh commands every tick, each due 10 ticks later (from tick 18 on)
+        p.emit()
+        drv.send(p, 0.5)
+        assert advance_checked(p, 0.0), n  # zero torque, not the expired 10 N m (due on tick 10)
+    p.emit()
+    drv.send(p, 0.5)
+    assert advance_checked(p, 0.5)  # tick 18: the first fresh command, delayed 10 ticks
