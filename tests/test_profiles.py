@@ -219,6 +219,23 @@ def test_validation_error_names_file_and_field(tmp_path, case):
     assert words in str(e)
 
 
+@pytest.mark.parametrize("value", [0.0, -1.0])
+def test_run_duration_not_positive_is_refused(tmp_path, value):
+    e = _err(tmp_path, MINIMAL.replace("duration_s: 1.0", f"duration_s: {value}"))
+    assert e.field == "duration_s"
+    assert "must be > 0" in str(e) and str(tmp_path / "p.yaml") in str(e)
+
+
+@pytest.mark.parametrize("value", [0.0, -0.2])
+def test_push_duration_not_positive_is_refused(tmp_path, value):
+    d = yaml.safe_load(Path(load_profile("hold_push").source).read_text())
+    assert d["disturbances"][1]["type"] == "push"
+    d["disturbances"][1]["duration_s"] = value
+    e = _err(tmp_path, yaml.safe_dump(d))
+    assert e.field == "disturbances[1].duration_s"
+    assert "must be > 0" in str(e)
+
+
 def test_disturbance_errors_indexed(tmp_path):
     d = yaml.safe_load(Path(load_profile("hold_push").source).read_text())
     d["disturbances"][2]["peak_nm"] = "big"
