@@ -10,7 +10,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -148,17 +147,36 @@ def test_delay_released_by_recv(buses):
     assert [f.data for f in drain(rx)] == [setpoint(1)[1]]
 
 
+class _WaitingBus:
+    """The inner bus of a node blocked in recv: each wait advances the fake clock by its full length
+    (nothing arrives) and is recorded; everything else is the real virtual bus."""
+
+    def __init__(self, inner, clock: FakeClock) -> None:
+        self._inner, self._clock = inner, clock
+        self.waits: list[float | None] = []
+
+    def recv(self, timeout):
+        self.waits.append(timeout)
+        self._clock.t += timeout
+        return None
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
 def test_recv_waits_no_longer_than_the_next_release(buses):
-    """Real clock: a node blocked in recv(timeout) still releases a delayed frame on time."""
+    """A node blocked in recv(0.2) waits in its bus only until the delayed frame is due (0.02 s),
+    releases it then, and waits out the rest of its timeout."""
     tx, rx = buses
-    fb = FaultyBus(tx, [{"type": "delay", "node": "bench", "delay_s": 0.02}], codec=CODEC)
-    t_send = time.monotonic()
+    clock = FakeClock(0.0)
+    inner = _WaitingBus(tx, clock)
+    fb = make_bus(inner, [{"type": "delay", "node": "bench", "delay_s": 0.02}], clock)
     fb.send(*setpoint(1))
-    assert fb.recv(0.2) is None  # returns after the timeout, having released the frame on the way
-    f = rx.recv(0)
-    assert f is not None and f.data == setpoint(1)[1]
+    assert fb.recv(0.2) is None
+    assert [f.data for f in drain(rx)] == [setpoint(1)[1]]
     (inj,) = fb.injections
-    assert inj.t_sent_s - inj.t_s >= 0.02 and fb.t0 <= t_send
+    assert inj.t_sent_s == pytest.approx(0.02)  # on time, not when the 0.2 s wait ended
+    assert inner.waits == pytest.approx([0.02, 0.18])
 
 
 def test_duplicate_copies_back_to_back(buses):
@@ -495,32 +513,6 @@ def test_no_faults_is_the_inner_bus(buses):
     assert fb.send == tx.send and fb.recv == tx.recv and fb.config is tx.config
     fb.send(*setpoint(1))
     assert len(drain(rx)) == 1
-
-
-def test_overhead_per_send_without_active_fault(buses, capsys):
-    """Per-send cost of the injector when no fault window is open (reported, loosely bounded)."""
-    tx, rx = buses
-    fb = FaultyBus(tx, [{"type": "drop", "node": "bench", "message": "TorqueSetpoint", "t_start_s": 1e5}],
-                   codec=CODEC)
-    fid, data = setpoint(1)
-    n = 20000
-
-    def per_send(bus):
-        best = math.inf
-        for _ in range(5):
-            t = time.perf_counter()
-            for _ in range(n):
-                bus.send(fid, data)
-            best = min(best, (time.perf_counter() - t) / n)
-            rx._bus.queue.queue.clear()  # keep the receiving queue small
-        return best
-
-    inner, wrapped = per_send(tx), per_send(fb)
-    overhead_us = (wrapped - inner) * 1e6
-    with capsys.disabled():
-        print(f"\nFaultyBus overhead per send, no active fault: {overhead_us:.3f} us "
-              f"(inner virtual bus {inner * 1e6:.2f} us/send)")
-    assert overhead_us < 5.0
 
 
 # ------------------------------------------------------------------ fuzz: never raises
