@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -29,10 +30,13 @@ PLANT = CODEC.node_ids["PLANT"]
 SLACK_S = 0.1  # generous: this 2-vCPU host stalls processes for 1-8 ms (seen: > 20 ms)
 
 
-def _run(tmp_path, faults, duration="1.0", name="run", timeouts=(), expect=None):
-    """One realtime run with ``faults``; rerun (at most three times) when a host stall tripped another
-    watchdog first (``expect(outcome)`` false, or no fault injected yet): that run says nothing about
-    the fault under test. Every attempt must still keep the torque limit."""
+def _run(tmp_path, faults, duration="1.0", name="run", timeouts=(), expect=None, stall_s=0.1, faulted=()):
+    """One realtime run with ``faults``. A run whose outcome is not the expected one (``expect(outcome)``
+    false, or it ended before any fault was injected) is rerun (at most three times) only when its
+    recording shows a host stall long enough to have tripped another watchdog first (see
+    :func:`_host_stall`); a wrong outcome on a run without one fails at once. Every attempt must keep
+    the torque limit. (Until the runner marks such runs INVALID itself, the stall evidence is read
+    from the recording: a gap in a loop stream as long as the watchdog that could have tripped.)"""
     prof = load_profile("step", [f"duration_s={duration}", *timeouts])
     prof = dataclasses.replace(prof, faults=parse_faults(None, "faults", faults))
     for attempt in range(4):
@@ -42,7 +46,37 @@ def _run(tmp_path, faults, duration="1.0", name="run", timeouts=(), expect=None)
         _check_torque(rec, prof.controller.tau_max)
         if _injections(rec) and (expect is None or expect(outcome)):
             break
+        if _injections(rec):  # injected, wrong reaction: only a watchdog not under test could explain it
+            need, streams_faulted = stall_s, faulted
+        else:  # ended before the fault: any driver watchdog, tripped by a stall of any stream
+            need, streams_faulted = min(prof.timeouts.setpoint_s, prof.timeouts.encoder_s), ()
+        stall = _host_stall(rec, need, streams_faulted)
+        assert stall is not None, (f"unexpected outcome on a run without a host stall >= {need:g} s: "
+                                   f"aborted={outcome.aborted!r}, injections={len(_injections(rec))}")
     return prof, outcome, rec
+
+
+#: the periodic streams of the loop and who sends them: a gap in one is a stall of its sender
+_STREAMS = {"EncoderFeedback": "plant", "MotorCommand": "driver", "TorqueSetpoint": "bench"}
+
+
+def _host_stall(rec, min_s, faulted=()):
+    """Evidence in the recording that the host stalled a process for ``min_s`` or more, or None: a gap
+    of ``min_s`` between consecutive frames of a loop stream that the fault under test does not touch
+    (``faulted``: message names; frames are stamped on receipt, so the gap is its sender's stall).
+
+    Not the plant's total emulation-clock slip (its timing event): on a loaded host it adds up many
+    short stalls (seen: 0.2-0.4 s in 20-50 overruns in a 1 s run), none of which can trip a watchdog."""
+    found = []
+    for msg, who in _STREAMS.items():
+        if msg in faulted:
+            continue
+        fid = CODEC.frame_id(msg, DRV)
+        t = sorted(f.log_time_ns / 1e9 for f in rec.frames if f.arbitration_id == fid)
+        gaps = [b - a for a, b in zip(t, t[1:])]
+        if gaps and max(gaps) >= min_s:
+            found.append(f"{msg} gap {max(gaps):.3f} s ({who})")
+    return "; ".join(found) or None
 
 
 def _aborted_with(text):
@@ -88,7 +122,7 @@ def _first_after(dec, t_f, pred):
 def test_setpoint_loss_zero_torque_and_fault(tmp_path):
     prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "bench", "message": "TorqueSetpoint",
                                           "t_start_s": 0.3}], timeouts=_LOOSE_ENC,
-                              expect=_aborted_with("SETPOINT_TIMEOUT"))
+                              expect=_aborted_with("SETPOINT_TIMEOUT"), stall_s=0.1, faulted=("TorqueSetpoint",))
     assert outcome.aborted is not None and "SETPOINT_TIMEOUT" in outcome.aborted
     inj = _injections(rec)
     assert inj and all(ev["type"] == "drop" and ev["node"] == "bench" for _t, ev in inj)
@@ -109,7 +143,8 @@ def test_encoder_loss_faults_and_latches(tmp_path):
     prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "plant", "message": "EncoderFeedback",
                                           "t_start_s": 0.3, "t_end_s": 0.35}],
                               timeouts=("timeouts.setpoint_s=0.2", "timeouts.encoder_s=0.03"),
-                              expect=_aborted_with("ENCODER_TIMEOUT"))
+                              expect=_aborted_with("ENCODER_TIMEOUT"), stall_s=0.2,
+                              faulted=("EncoderFeedback", "MotorCommand"))
     assert outcome.aborted is not None and "ENCODER_TIMEOUT" in outcome.aborted
     dec = _decoded(rec)
     t_f = _injections(rec)[0][0]
@@ -130,7 +165,8 @@ def test_encoder_loss_faults_and_latches(tmp_path):
 def test_invalid_encoder_frames_fault(tmp_path):
     prof, outcome, rec = _run(tmp_path, [{"type": "corrupt", "how": "bad_crc", "node": "plant",
                                           "message": "EncoderFeedback", "t_start_s": 0.3}], timeouts=_LOOSE_SP,
-                              expect=_aborted_with("ENCODER_TIMEOUT"))
+                              expect=_aborted_with("ENCODER_TIMEOUT"), stall_s=0.2,
+                              faulted=("EncoderFeedback", "MotorCommand"))
     assert outcome.aborted is not None and "ENCODER_TIMEOUT" in outcome.aborted
     dec = _decoded(rec)
     t_f = _injections(rec)[0][0]
@@ -149,7 +185,8 @@ def test_motor_command_loss_plant_zero_torque(tmp_path):
     prof, outcome, rec = _run(tmp_path, [{"type": "drop", "node": "driver", "message": "MotorCommand",
                                           "t_start_s": 0.3}],
                               timeouts=("timeouts.setpoint_s=0.2", "timeouts.encoder_s=0.1"),
-                              expect=lambda o: o.aborted is None or "driver faulted" not in o.aborted)
+                              expect=lambda o: o.aborted is None or "driver faulted" not in o.aborted,
+                              stall_s=0.1, faulted=("MotorCommand",))
     dec = _decoded(rec)
     inj = _injections(rec)
     assert inj and all(ev["node"] == "driver" for _t, ev in inj)  # merged from the driver's fault log
@@ -170,7 +207,7 @@ def test_motor_command_loss_plant_zero_torque(tmp_path):
 def test_bad_setpoints_counted_never_fault(tmp_path, fault):
     prof, outcome, rec = _run(tmp_path, [{**fault, "node": "bench", "message": "TorqueSetpoint",
                                           "t_start_s": 0.3, "t_end_s": 0.8}], timeouts=_LOOSE_ALL,
-                              expect=lambda o: o.aborted is None)
+                              expect=lambda o: o.aborted is None, stall_s=0.1, faulted=("TorqueSetpoint",))
     assert outcome.aborted is None, outcome.aborted
     inj = _injections(rec)
     n_inj = sum(int((ev.get("detail") or {}).get("copies", 1)) for _t, ev in inj)
@@ -186,7 +223,8 @@ def test_bad_setpoints_counted_never_fault(tmp_path, fault):
 
 def test_frozen_driver_ends_run(tmp_path):
     prof, outcome, rec = _run(tmp_path, [{"type": "stop_process", "target": "driver", "t_start_s": 0.3,
-                                          "duration_s": 1.0}], timeouts=_LOOSE_ALL, expect=_aborted_with("frozen"))
+                                          "duration_s": 1.0}], timeouts=_LOOSE_ALL, expect=_aborted_with("frozen"),
+                              stall_s=0.1, faulted=("MotorCommand",))
     assert outcome.aborted is not None
     assert "motor-driver" in outcome.aborted and "frozen" in outcome.aborted
     kinds = [ev.get("kind") for _t, ev in rec.events]
@@ -204,10 +242,13 @@ def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     sc = next(s for s in SCENARIOS if s.name == "sigkill_bench")
     yp = tmp_path / "p.yaml"
     prof = _profile_yaml("step", ["duration_s=1.5", *_LOOSE_ENC], (), yp)
-    for attempt in range(4):  # rerun if a host stall ended the run before the kill
+    for attempt in range(4):  # rerun only if a host stall (seen in its recording) ended the run before the kill
         rr = _run_bench_kill(sc, yp, tmp_path / f"killed-{attempt}.mcap", prof)
         if rr.kill_t is not None:
             break
+        assert rr.path.exists(), rr.stderr
+        stall = _host_stall(read_recording(rr.path), min(prof.timeouts.setpoint_s, prof.timeouts.encoder_s))
+        assert stall is not None, f"the run ended before the kill without a host stall: {rr.stderr}"
     assert rr.kill_t is not None, rr.stderr
     assert rr.rc == -signal.SIGKILL
     assert rr.orphans == 0
@@ -222,12 +263,35 @@ def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     assert p.returncode in (0, 1), p.stderr
 
 
+class _Lines(threading.Thread):
+    """Collects a process's stderr lines; :meth:`wait_for` blocks until one contains a text."""
+
+    def __init__(self, stream) -> None:
+        super().__init__(daemon=True)
+        self.stream, self.lines, self.cond = stream, [], threading.Condition()
+
+    def run(self) -> None:
+        for line in self.stream:
+            with self.cond:
+                self.lines.append(line)
+                self.cond.notify_all()
+
+    def wait_for(self, text: str, timeout: float = 10.0) -> str | None:
+        with self.cond:
+            self.cond.wait_for(lambda: any(text in ln for ln in self.lines), timeout)
+            return next((ln for ln in self.lines if text in ln), None)
+
+
 def test_clear_fault_refused_while_cause_present(tmp_path):
-    """Bus-level: a real motor-driver process, ENABLE, no setpoints: FAULT; CLEAR_FAULT is refused."""
+    """Bus-level: a real motor-driver process, ENABLE, no setpoints: FAULT; CLEAR_FAULT is received and
+    refused (its 'clear_refused' event; 'enabled' and 'fault' events show the log is live), the
+    driver stays in FAULT."""
     ch, port = host_local_channel()
     cfg = resolve_bus_config(None, ch, None, None, None, port)
-    proc = subprocess.Popen([sys.executable, "-m", "bench.driver", *cfg.cli_args(), "--parent-pid",
-                             str(os.getpid())], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-m", "bench.driver", *cfg.cli_args(), "--verbose", "--parent-pid",
+                             str(os.getpid())], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = _Lines(proc.stderr)
+    log.start()
     try:
         with open_bus(cfg) as bus:
             def heartbeat(pred, timeout=10.0):
@@ -243,13 +307,18 @@ def test_clear_fault_refused_while_cause_present(tmp_path):
 
             assert heartbeat(lambda hb: True, 20.0) is not None
             bus.send(*frames.driver_control(CODEC, "ENABLE", 0, node_id=DRV))
+            assert log.wait_for(" enabled") is not None, log.lines  # positive control: events are logged
             hb = heartbeat(lambda hb: hb.state == "FAULT")
             assert hb is not None and hb.fault_code in ("SETPOINT_TIMEOUT", "ENCODER_TIMEOUT")
             code = hb.fault_code
+            assert log.wait_for(" fault ") is not None, log.lines
             bus.send(*frames.driver_control(CODEC, "CLEAR_FAULT", 1, node_id=DRV))
-            time.sleep(0.1)
-            hb = heartbeat(lambda hb: True)
-            assert hb is not None and hb.state == "FAULT" and hb.fault_code == code  # refused: cause present
+            refused = log.wait_for("clear_refused")
+            assert refused is not None and code in refused, log.lines  # received, and refused
+            assert not any("fault_cleared" in ln for ln in log.lines)
+            bus.drain()  # what the driver sent before it logged the refusal (loopback: already queued here)
+            hb = heartbeat(lambda hb: True)  # sent after the CLEAR_FAULT was handled
+            assert hb is not None and hb.state == "FAULT" and hb.fault_code == code
     finally:
         proc.terminate()
         proc.wait(10)
