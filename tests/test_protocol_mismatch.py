@@ -138,13 +138,6 @@ def _forge(name: str, node_id: int, body7: bytes) -> tuple[int, bytes]:
     return CODEC.frame_id(name, node_id), bytes((CODEC.compute_crc(name, data),)) + body7
 
 
-_RUN_TAKE_BUG = ("BUG: bench/runner/run.py _Session._take (lines ~198 and ~208) parses heartbeats and ParamAcks "
-                 "with frames.parse_* unguarded: a CRC-valid heartbeat whose State is outside the value table, or "
-                 "a ParamAck of the wrong length, raises ProtocolError out of run_on_bus (which only catches "
-                 "RunError), so the run neither aborts cleanly nor finishes its recording (judge_and_close is "
-                 "never reached); fix: wrap the parses in try/except ProtocolError and count the frame as bad")
-
-
 def _bad_state_heartbeat(ctr: int):  # valid CRC and protocol version, State raw 7 (not in the value table)
     return _forge("Heartbeat", NODE, bytes([0x70 | ctr, 0, CODEC.protocol_version, 0, 0, 0, 0]))
 
@@ -153,12 +146,18 @@ def _good_heartbeat(ctr: int):
     return frames.heartbeat(CODEC, NODE, "DISABLED", "NONE", ctr)
 
 
-@pytest.mark.parametrize("make_hb, extra, expect", [
-    pytest.param(_bad_state_heartbeat, [], "heartbeat", id="heartbeat-state-outside-value-table"),
-    pytest.param(_good_heartbeat, [(CODEC.frame_id("ParamAck", NODE), b"\x01\x02")], "ParamAck",
+_BAD_ACK = (CODEC.frame_id("ParamAck", NODE), b"\x01\x02")
+
+
+@pytest.mark.parametrize("make_hb, extra, bad_id, parse, waited_for", [
+    pytest.param(_bad_state_heartbeat, [], CODEC.frame_id("Heartbeat", NODE), frames.parse_heartbeat,
+                 "no heartbeat from driver within 1 s", id="heartbeat-state-outside-value-table"),
+    pytest.param(_good_heartbeat, [_BAD_ACK], _BAD_ACK[0], frames.parse_param_ack, "no ParamAck for ",
                  id="paramack-wrong-length"),
 ])
-def test_undecodable_frames_from_a_node_abort_cleanly(tmp_path, make_hb, extra, expect):
+def test_undecodable_frames_are_recorded_never_used(tmp_path, make_hb, extra, bad_id, parse, waited_for):
+    """CRC-valid frames the DBC cannot decode are recorded and ignored: the bench goes on waiting for a
+    usable answer and aborts on that wait's own timeout (not on a decode error), recording finished."""
     cfg = resolve_bus_config()
     prof = load_profile("step", ["duration_s=0.2"])
     out = tmp_path / "garbage.mcap"
@@ -166,8 +165,13 @@ def test_undecodable_frames_from_a_node_abort_cleanly(tmp_path, make_hb, extra, 
         outcome = run_on_bus(prof, RunOptions(bus=cfg, output=out, attach=True, startup_timeout_s=1.0,
                                               reply_timeout_s=0.3))
     assert fake.error is None
-    assert outcome.aborted is not None and expect in outcome.aborted, outcome.aborted
-    assert any(ev.get("kind") == "run_aborted" for _t, ev in read_recording(out).events)
+    assert outcome.aborted is not None and outcome.aborted.startswith(waited_for), outcome.aborted
+    rec = read_recording(out)
+    assert any(ev.get("kind") == "run_aborted" for _t, ev in rec.events)
+    bad = [f.data for f in rec.frames if f.arbitration_id == bad_id]
+    assert len(bad) >= 2  # heard (more than once) while it waited
+    with pytest.raises(ProtocolError):  # and really undecodable
+        parse(CODEC, bad[0])
 
 
 # ------------------------------------------------------------------ DBC mismatch
