@@ -166,27 +166,16 @@ def test_report_recording_with_binary_attachment(tmp_path):
     assert_invalid(invoke(["report", path]), str(path))
 
 
-def test_report_cut_off_recording_is_judged_or_refused_cleanly(tmp_path):
-    """A recording cut in half (bench killed): `bench report` judges what is there or refuses in one line."""
+@pytest.mark.parametrize("fraction", [0.25, 0.5, 0.9])
+def test_report_cut_off_recording_is_refused_in_one_line(tmp_path, fraction):
+    """A recording cut short (bench killed) is not judged: exit 2, one line naming the file (`bench
+    recover` makes it readable, see test_recover_*)."""
     full = tmp_path / "full.mcap"
     simulate(load_profile("step", ["duration_s=0.05"]), full)
     cut = tmp_path / "cut.mcap"
     blob = full.read_bytes()
-    cut.write_bytes(blob[: len(blob) // 2])
-    res = invoke(["report", cut])
-    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
-    assert "Traceback" not in res.stderr
-    if res.exit_code == 2:
-        assert_invalid(res, str(cut))
-    else:
-        assert res.exit_code in (0, 1), res.output
-
-
-_RECOVER_BUG = ("BUG: bench/recording/recover.py line 61 catches (McapError, ValueError, EOFError, OSError, "
-                "KeyError) around StreamReader(...).records but not struct.error, which mcap raises when the file "
-                "ends inside a record's 8-byte length field (mcap/data_stream.py read8): `bench recover` then dies "
-                "with a traceback on a header-only file and on about a third of the byte offsets a killed bench can "
-                "cut a recording at; fix: add struct.error to that except tuple")
+    cut.write_bytes(blob[: int(len(blob) * fraction)])
+    assert_invalid(invoke(["report", cut]), str(cut), "not a readable bench recording")
 
 
 @pytest.mark.parametrize("content", [b"", b"this is not an MCAP file\n" * 20, pytest.param(
