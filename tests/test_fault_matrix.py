@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from bench.errors import ConfigError
 from bench.faults.matrix import NAMES, select
 
 KEYS = ("fault", "injected", "detected", "time_to_safe_p50_s", "time_to_safe_max_s", "torque_limit_violations",
@@ -26,9 +27,19 @@ def test_every_fault_class_is_in_the_matrix():
 def test_unknown_class_is_exit_2():
     p = subprocess.run([sys.executable, "-m", "bench.cli", "faults", "--only", "nope"], capture_output=True,
                        text=True, timeout=60)
-    assert p.returncode == 2 and "unknown fault class" in p.stderr
-    with pytest.raises(Exception):
-        select(["nope"])
+    assert p.returncode == 2 and "unknown fault class nope" in p.stderr
+
+
+def test_select_refuses_an_unknown_class_naming_it_and_the_known_ones():
+    with pytest.raises(ConfigError) as err:
+        select(["drop_setpoint", "nope"])
+    assert err.value.field == "--only"
+    assert "unknown fault class nope;" in str(err.value) and "drop_setpoint" in str(err.value)
+
+
+def test_select_keeps_only_the_named_classes():
+    assert [s.name for s in select(["flood", "drop_setpoint"])] == [n for n in NAMES if n in ("flood", "drop_setpoint")]
+    assert select([]) == select(None) and len(select(None)) == len(NAMES)
 
 
 @pytest.mark.slow
