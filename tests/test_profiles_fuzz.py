@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import copy
+import math
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -33,10 +35,23 @@ BASE = profile_to_dict(load_profile("hold_push"))
 
 
 def _ok_or_config_error(fn):
+    """Refused: a ConfigError that starts with the source and names its field (one line: see
+    test_yaml_reader_error_is_one_line, the known exception). Accepted: a profile a run can use
+    (positive, finite times and rates) that survives its own round trip."""
     try:
-        assert isinstance(fn(), Profile)
+        prof = fn()
     except ConfigError as e:
-        assert str(e)
+        msg = str(e).split("\n")[0]
+        assert msg.startswith(("<fuzz>: ", "<override>: ")), msg
+        if e.field is not None:
+            assert f": {e.field}: " in str(e), (e.field, str(e))
+        return
+    assert isinstance(prof, Profile)
+    for v in (prof.duration_s, prof.controller.rate_hz, prof.controller.dt_s, prof.setpoint.rate_hz,
+              prof.controller.eps_inv):
+        assert math.isfinite(v) and v > 0, prof
+    assert prof.controller.tau_max > 0 and prof.n_ticks >= 1
+    assert load_profile_text(yaml.safe_dump(profile_to_dict(prof)), "<round trip>") == prof
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -108,3 +123,13 @@ def test_arbitrary_override(path, value):
 @given(st.text(max_size=40))
 def test_arbitrary_override_text(ov):
     _ok_or_config_error(lambda: load_profile("step", [ov]))
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: PyYAML's ReaderError text has a second line "
+                   "('  in \"<unicode string>\", position 0') that bench/profiles passes on: the CLI prints "
+                   "a two-line error")
+@pytest.mark.parametrize("text", ["\x1b", "duration_s: \x07"])
+def test_yaml_reader_error_is_one_line(text):
+    with pytest.raises(ConfigError) as err:
+        load_profile_text(text, "<fuzz>")
+    assert "\n" not in str(err.value), str(err.value)
