@@ -6,6 +6,7 @@ tests run on SocketCAN vcan0 where it exists (marked ``vcan``; CI runs them insi
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -125,9 +126,17 @@ def test_realtime_run_records_timing(tmp_path, bus_kind):
     out = tmp_path / "rt.mcap"
     outcome = run_on_bus(prof, _opts(bus_kind, output=out, mode="realtime"))
     assert outcome.aborted is None
-    for key in ("achieved_rate_hz", "late_cycle_pct", "latency_p50_us", "latency_p99_us", "frames_per_s",
-                "bus_load_classic_1m_pct", "bus_load_fd_1m_5m_pct"):
-        assert key in outcome.timing, key
+    tm = outcome.timing
+    assert 0.0 < tm["achieved_rate_hz"] < math.inf and tm["ticks"] > 0  # a figure, not bounded: host load
+    assert 0.0 <= tm["late_cycle_pct"] <= 100.0
+    assert 0.0 < tm["latency_p50_us"] <= tm["latency_p99_us"] <= tm["latency_max_us"]
+    assert tm["commands_applied"] > 0
+    # every bench frame is 8 bytes: 111 bits on classic CAN without stuffing (44+64 bits plus 3 of
+    # interframe space), so at 1 Mbit/s the load is frames/s * 111 us; CAN FD's 5 Mbit/s data phase
+    # carries the same traffic in less time
+    assert tm["frames_per_s"] > prof.setpoint.rate_hz
+    assert tm["bus_load_classic_1m_pct"] == pytest.approx(tm["frames_per_s"] * 111e-4, rel=1e-9)
+    assert 0.0 < tm["bus_load_fd_1m_5m_pct"] < tm["bus_load_classic_1m_pct"]
     rec = read_recording(out)
     assert rec.metrics is not None and "metrics" in rec.metrics
     assert rec.topics.get("/can/MotorCommand", 0) > 100
@@ -212,10 +221,10 @@ def test_attach_to_a_driver_already_on_the_bus(tmp_path):
             p.terminate()
             p.wait(timeout=30)
     assert outcome.aborted is None
+    assert [p.returncode for p in procs] == [0, 0]  # both stopped cleanly on SIGTERM (no crash, no kill)
     rec = read_recording(out)
     assert rec.run["mode"] == "attached"
     assert outcome.report.metrics["samples"] > 0.9 * prof.n_ticks
     # the attached driver really tracked the step (untracked, |error| would be 5 N m for 90 % of the run)
     assert outcome.report.metrics["rms_error_nm"] < 1.5
     assert outcome.report.metrics["fraction_below_0p1_nm"] > 0.5
-    assert all(p.returncode is not None for p in procs)
