@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import operator
 import shutil
 
 import pytest
@@ -108,9 +109,18 @@ def test_recording_metadata_and_attachments(step_runs):
     assert recording_profile(rec) == prof
 
 
-def test_recording_carries_metrics(step_runs):
-    _, (out, _) = step_runs
-    assert read_recording(out.path).metrics is not None
+def test_recording_carries_the_judged_metrics_and_limits(step_runs):
+    prof, (out, _) = step_runs
+    m = read_recording(out.path).metrics
+    assert m["profile"] == "step" and m["passed"] is out.report.passed
+    for key, val in out.report.metrics.items():
+        assert m["metrics"][key] == pytest.approx(val, nan_ok=True), key
+    recorded = [(r["metric"], r["op"], r["limit"]) for r in m["limits"]]
+    assert set((lim.metric, lim.op, lim.value) for lim in prof.limits) <= set(recorded)  # (+ the judge's own)
+    ops = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt}
+    for r in m["limits"]:  # each verdict is its value against its limit
+        assert r["passed"] is ops[r["op"]](r["value"], r["limit"]), r
+    assert m["passed"] is all(r["passed"] for r in m["limits"])
 
 
 # ------------------------------------------------------------------ determinism and re-judging
