@@ -321,13 +321,18 @@ def test_resolution_rounds_to_nearest_step():
     assert CODEC.decode(0x41, b).signals["TauDDdot"] == 78957
 
 
-def test_bench_ranges_fit():
+def test_bench_ranges_fit_and_round_trip_within_resolution():
     # |tau| <= 30 N m; chirp to 20 Hz, 5 N m: tau_dot <= 2*pi*20*5 = 628 N m/s, tau_ddot <= 79e3 N m/s^2
     w = 2 * math.pi * 20
     for tau, td, tdd in ((30.0, 5 * w, 5 * w * w), (-30.0, -5 * w, -5 * w * w)):
-        frames.torque_setpoint(CODEC, tau, td, tdd, 0)
-        frames.motor_command(CODEC, tau, 0, 0)
-        frames.driver_telemetry(CODEC, tau, tau, 1e10)
+        sp = frames.parse_torque_setpoint(CODEC, frames.torque_setpoint(CODEC, tau, td, tdd, 0)[1])
+        assert (sp.tau_d_nm, sp.tau_d_dot_nm_s, sp.tau_d_ddot_nm_s2) == \
+            (pytest.approx(tau, abs=5e-4), pytest.approx(td, abs=5e-3), pytest.approx(tdd, abs=0.5))
+        mc = frames.parse_motor_command(CODEC, frames.motor_command(CODEC, tau, 0, 0)[1])
+        assert mc.tau_m_nm == pytest.approx(tau, abs=5e-4)
+        tl = frames.parse_driver_telemetry(CODEC, frames.driver_telemetry(CODEC, tau, tau, 1e10)[1])
+        assert (tl.tau_s_nm, tl.tau_m_nm) == (pytest.approx(tau, abs=5e-4), pytest.approx(tau, abs=5e-4))
+        assert tl.v == pytest.approx(1e10, rel=1e-6)  # a float32 signal
         frames.plant_truth(CODEC, tau, math.pi, 30.0, tau)
 
 
