@@ -9,8 +9,17 @@ import pytest
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
 from plant_emulator.core import PlantConfig, PlantCore
+from plant_emulator.disturbances import DisturbanceSet
+from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
-from plant_emulator.models import LockedParams, locked_output, spring_torque
+from plant_emulator.models import (
+    LockedParams,
+    WeightedLinkParams,
+    joint_state,
+    locked_output,
+    motor_angle,
+    spring_torque,
+)
 
 CODEC = Codec.load()
 DT = 1.0 / 5000.0
@@ -317,3 +326,79 @@ def test_command_still_queued_when_the_timeout_fires_is_never_applied():
     p.emit()
     drv.send(p, 0.5)
     assert advance_checked(p, 0.5)  # tick 18: the first fresh command, delayed 10 ticks
+
+
+# ------------------------------------------------------------------ configuration and wiring
+_RIG = ["rig.J_kgm2=0.031", "rig.b_nms=1.3", "rig.k_nm_per_rad=280.0"]
+_LINK = ["rig.link_mass_kg=3.5", "rig.link_length_m=0.25", "rig.link_inertia_kgm2=0.002",
+         "rig.joint_damping_nms=0.07", "rig.joint_coulomb_nm=0.03", "rig.gravity_mps2=9.7"]
+
+
+def test_config_from_a_locked_profile():
+    prof = load_profile("step", [*_RIG, "controller.transport_delay_ticks=2", "timeouts.command_s=0.004",
+                                 "truth_decimation=3"])
+    c = PlantConfig.from_profile(prof, driver_node_id=3)
+    assert c.params == LockedParams(0.031, 1.3, 280.0)
+    assert (c.transport_delay_ticks, c.driver_node_id, c.command_timeout_s, c.truth_decimation) == (2, 3, 0.004, 3)
+    assert (c.dt_s, c.duration_s, c.substeps) == (prof.controller.dt_s, prof.duration_s, prof.rig.substeps)
+    assert PlantConfig.from_profile(prof).driver_node_id == 1
+
+
+def test_config_from_a_weighted_link_profile():
+    c = PlantConfig.from_profile(load_profile("weighted_sine", [*_RIG, *_LINK]))
+    assert c.params == WeightedLinkParams(J_kgm2=0.031, b_nms=1.3, k_nm_per_rad=280.0, link_mass_kg=3.5,
+                                          link_length_m=0.25, link_inertia_kgm2=0.002, joint_damping_nms=0.07,
+                                          joint_coulomb_nm=0.03, gravity_mps2=9.7)
+
+
+def test_a_fresh_plant_has_counted_nothing():
+    p = make()
+    assert (p.commands_applied, p.late_cycles, p.command_timeouts, p.stale_commands, p.rejected_frames) == (0,) * 5
+    assert p.last_command_seq is None and p.tau_m == 0.0 and p.tick == 0
+    hb = frames.parse_heartbeat(CODEC, p.heartbeat(0.0)[0][1])
+    assert (hb.state, hb.fault_code, hb.rejected_frames, hb.late_cycles) == ("RUNNING", "NONE", 0, 0)
+
+
+def test_encoders_use_their_own_noise_and_seed():
+    p = make(motor_noise_counts=3.0, joint_noise_counts=5.0, seed=4, initial_spring_torque_nm=0.0)
+    motor, joint = Encoder(CPR, 3.0, seed=8), Encoder(CPR, 5.0, seed=9)
+    for n in range(20):
+        enc = frames.parse_encoder_feedback(CODEC, p.emit()[0][1])
+        q, _qd = joint_state(p.x)
+        assert (enc.seq, enc.motor_counts, enc.joint_counts) == (n, motor.counts(motor_angle(p.x), n),
+                                                                 joint.counts(q, n))
+        p.advance()
+
+
+def test_plant_serves_only_its_driver_node_id():
+    p = make(driver_node_id=2)
+    out = p.emit()
+    assert [fid for fid, _ in out] == [CODEC.frame_id("EncoderFeedback", 2), CODEC.frame_id("PlantTruth", 2)]
+    p.on_frame(*frames.motor_command(CODEC, 3.0, 0, 0, node_id=1), 0.0)  # another axis' command
+    assert p.commands_applied == 0
+    p.on_frame(*frames.motor_command(CODEC, 3.0, 0, 0, node_id=2), 0.0)
+    assert p.commands_applied == 1 and p.tau_m == 3.0 and p.last_command_seq == 0
+
+
+def test_disturbance_acts_on_the_joint_and_is_reported_in_truth():
+    push = load_profile("hold_push", ["disturbances[0].t_s=0.0"]).disturbances[:1]
+    link = WeightedLinkParams()
+    p, free = make(params=link, disturbance_specs=tuple(push)), make(params=link)
+    dist = DisturbanceSet.from_specs(list(push), 0.1)
+    for _ in range(10):
+        p.emit()
+        free.emit()
+        p.advance()
+        free.advance()
+    out = p.emit()
+    q, qd = joint_state(p.x)
+    truth = frames.parse_plant_truth(CODEC, out[1][1])
+    assert truth.tau_ext_nm == pytest.approx(dist.torque(p.t_s, q, qd), abs=1e-3) and truth.tau_ext_nm > 0.01
+    assert frames.parse_plant_truth(CODEC, free.emit()[1][1]).tau_ext_nm == 0.0
+    assert joint_state(p.x)[1] > joint_state(free.x)[1]  # pushed forward
+
+
+@pytest.mark.parametrize("tau", [40.0, -40.0])
+def test_truth_spring_torque_beyond_the_frame_range_is_clipped(tau):
+    truth = frames.parse_plant_truth(CODEC, make(initial_spring_torque_nm=tau).emit()[1][1])
+    assert truth.tau_s_true_nm == pytest.approx(math.copysign(32.767, tau), abs=1e-9)

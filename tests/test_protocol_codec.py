@@ -21,8 +21,20 @@ from bench.protocol import Codec, frames
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "dbc" / "sea_bench.dbc"
-CODEC = Codec.load()
-NAMES = list(CODEC.messages)
+LOADED = Codec.load()
+NAMES = list(LOADED.messages)
+CODEC = LOADED  # for the tests: a codec compiled during the test session (_fresh_codec)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fresh_codec():
+    """Every test here runs against a codec compiled from the DBC text in the test session, not the one
+    built at import, so that the compile step (layouts, ranges, the generated encoders and decoders)
+    is itself under test, also where tests run in a process forked after import (mutation testing)."""
+    global CODEC
+    CODEC = Codec.from_string(LOADED.dbc_text, source=str(DBC))
+    yield
+    CODEC = LOADED
 
 
 def crc(payload7: bytes, data_id: int) -> int:
@@ -86,7 +98,7 @@ def test_load_is_cached_and_missing_dbc_raises(tmp_path, monkeypatch):
     with pytest.raises(ProtocolError, match="cannot be loaded"):
         Codec.load(bad)
     monkeypatch.setenv("SEA_BENCH_DBC", str(DBC))
-    assert Codec.load() is CODEC
+    assert Codec.load() is LOADED
 
 
 # ------------------------------------------------------------------ known vectors (hand-derived)
