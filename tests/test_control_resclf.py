@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import osqp
@@ -13,6 +14,7 @@ from hypothesis import strategies as st
 
 from bench.control import TAU_QP_LIMIT, ClfResult, ResClfQp, ResClfQpBatch, clf_matrices
 from bench.control.care import F, G
+from bench.errors import ConfigError
 
 SQRT3 = math.sqrt(3.0)
 FIELDS = ("tau_m", "tau_qp", "V", "psi0", "psi1", "active", "saturated", "e", "e_dot")
@@ -233,3 +235,102 @@ def test_huge_inputs_finite(tau_max: float, mag: float) -> None:
         assert ctl.command(*args) == r.tau_m
         b = ctl.solve_batch(*(np.array([a]) for a in args))
         assert b.tau_m[0] == r.tau_m
+
+
+# ------------------------------------------------------------------ parameters, defaults, edges
+_GOOD = dict(J=0.01, b=0.5, k=300.0, eps=1.0 / 900.0, tau_max=15.0)
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("J", 0.0, "J must be finite and > 0"), ("b", -1.0, "b must be finite and > 0"),
+    ("k", math.inf, "k must be finite and > 0"), ("eps", "x", "eps must be a number"),
+    ("J", None, "J must be a number"), ("tau_max", 0.0, "tau_max must be > 0 (inf allowed)"),
+    ("tau_max", math.nan, "tau_max must be > 0 (inf allowed)"), ("tau_max", "big", "tau_max must be a number"),
+])
+def test_invalid_parameter_is_a_config_error_naming_it(name, value, words):
+    with pytest.raises(ConfigError) as err:
+        ResClfQp(**{**_GOOD, name: value})
+    assert err.value.field == name and words in str(err.value)
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("J", [0.01, 0.0], "J must be finite and > 0"), ("k", [[300.0]], "k must be a scalar or 1-D, got shape (1, 1)"),
+    ("b", "x", "b must be a number or a 1-D array of numbers"), ("eps", [math.inf], "eps must be finite and > 0"),
+    ("tau_max", [1.0, 0.0], "tau_max must be > 0 (inf allowed)"),
+])
+def test_invalid_batch_parameter_is_a_config_error_naming_it(name, value, words):
+    with pytest.raises(ConfigError) as err:
+        ResClfQpBatch(**{**_GOOD, name: value})
+    assert err.value.field == name and words in str(err.value)
+
+
+@pytest.mark.parametrize("name", ["J", "b", "k", "eps", "tau_max"])
+def test_batch_parameters_of_different_lengths_are_refused(name):
+    params = {k: np.full(2, v) for k, v in _GOOD.items()}
+    params[name] = np.full(3, _GOOD[name])
+    with pytest.raises(ConfigError) as err:
+        ResClfQpBatch(**params)
+    assert err.value.field == "J" and "parameter arrays must have the same length" in str(err.value)
+
+
+def test_batch_accepts_infinite_tau_max_and_keeps_each_runs_p_eps():
+    eps = np.array([1 / 700, 1 / 900, 1 / 1100])
+    batch = ResClfQpBatch(0.01, 0.5, 300.0, eps, math.inf)
+    for i, e in enumerate(eps):
+        assert np.array_equal(batch.P_eps[i], ResClfQp(0.01, 0.5, 300.0, float(e)).P_eps)
+
+
+def test_omitted_derivatives_are_zero():
+    ctl = ResClfQp(**_GOOD)
+    args = (0.004, -0.3, 2.0)
+    assert ctl.command(*args) == ctl.command(*args, 0.0, 0.0) != ctl.command(*args, 1.0, 1.0)
+    assert ctl.solve(*args) == ctl.solve(*args, 0.0, 0.0)
+    a = [np.array([v]) for v in args]
+    assert ctl.solve_batch(*a).tau_m[0] == ctl.solve_batch(*a, 0.0, 0.0).tau_m[0] == ctl.command(*args)
+    batch = ResClfQpBatch(**_GOOD)
+    assert batch.solve(*a).tau_m[0] == batch.solve(*a, 0.0, 0.0).tau_m[0] == ctl.command(*args)
+
+
+def test_custom_q_is_used_by_the_batch_too():
+    q = [[4.0, 0.5], [0.5, 1.0]]
+    ctl, plain = ResClfQp(**_GOOD, Q=q), ResClfQp(**_GOOD)
+    args = (0.004, -0.3, 2.0)
+    assert ctl.solve(*args).V != plain.solve(*args).V
+    a = [np.array([v]) for v in args]
+    for b in (ctl.solve_batch(*a), ResClfQpBatch(**_GOOD, Q=q).solve(*a)):
+        assert b.V[0] == ctl.solve(*args).V and b.tau_m[0] == ctl.solve(*args).tau_m
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_qp_solution_exactly_at_the_bound_is_not_saturated(sign):
+    args = (sign * 0.02, 0.0, 0.0)  # 6 N m of spring torque to remove: the QP asks for a torque
+    tau_qp = ResClfQp(**{**_GOOD, "tau_max": math.inf}).solve(*args).tau_qp
+    ctl = ResClfQp(**{**_GOOD, "tau_max": abs(tau_qp)})
+    r = ctl.solve(*args)
+    assert r.tau_m == tau_qp and not r.saturated
+    b = ctl.solve_batch(*(np.array([v]) for v in args))
+    assert b.tau_m[0] == tau_qp and not b.saturated[0]
+
+
+def test_batch_mixing_degenerate_and_regular_runs_matches_the_scalar_controller():
+    ctl = ResClfQp(**{**_GOOD, "tau_max": 7.0})
+    rows = [(0.0, 1e-290, 0.0, 0.0, -1e20), (0.0, -1e-290, 0.0, 0.0, 1e20), (0.004, -0.3, 2.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0, 0.0, 0.0)]
+    b = ctl.solve_batch(*(np.array(col) for col in zip(*rows)))
+    for i, row in enumerate(rows):
+        r = ctl.solve(*row)
+        assert (b.tau_m[i], b.tau_qp[i], bool(b.active[i]), bool(b.saturated[i])) == \
+            (r.tau_m, r.tau_qp, r.active, r.saturated), i
+
+
+def test_at_the_setpoint_nothing_is_active():
+    r = ResClfQp(**_GOOD).solve(2.0 / 300.0, 0.0, 2.0)
+    assert r.V == 0.0 and r.psi0 == 0.0 and not r.active and r.tau_m == 0.0
+
+
+def test_huge_batch_inputs_raise_no_floating_point_warnings():
+    batch = ResClfQpBatch(**_GOOD)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b = batch.solve(np.array([1e300, -1e300]), np.array([1e300, 1e300]), np.array([1e300, 0.0]))
+    assert np.all(np.isfinite(b.tau_m))
