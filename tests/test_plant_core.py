@@ -402,3 +402,68 @@ def test_disturbance_acts_on_the_joint_and_is_reported_in_truth():
 def test_truth_spring_torque_beyond_the_frame_range_is_clipped(tau):
     truth = frames.parse_plant_truth(CODEC, make(initial_spring_torque_nm=tau).emit()[1][1])
     assert truth.tau_s_true_nm == pytest.approx(math.copysign(32.767, tau), abs=1e-9)
+
+
+def test_counters_count_every_event():
+    p = make()
+    drv = Driver()
+    for _ in range(3):
+        p.emit()
+        drv.send(p, 1.0)
+        p.advance()
+    assert p.commands_applied == 3
+    for _ in range(2):
+        drv.send(p, 9.0, echo=p.tick - 3)  # stale
+    assert p.stale_commands == 2 and p.rejected_frames == 2
+    for _ in range(2):  # two separate command losses: two timeouts, each with its event
+        for _ in range(8):
+            p.advance()
+        p.emit()
+        drv.send(p, 0.0)
+        p.advance()
+    assert p.command_timeouts == 2
+    events = [ev for ev in p.events if ev[1] == "command_timeout"]
+    assert len(events) == 2 and events[0][2] == {"last_command_s": pytest.approx(2 * DT)}
+    p.late_cycles = 7  # counted by the realtime loop, reported by the core
+    assert frames.parse_heartbeat(CODEC, p.heartbeat(1.0)[0][1]).late_cycles == 7
+
+
+def test_command_exactly_as_old_as_the_timeout_still_holds():
+    p = make(command_timeout_s=5 * DT)
+    drv = Driver()
+    p.emit()
+    drv.send(p, 2.0)  # at t = 0
+    for _ in range(5):
+        p.advance()
+    assert p.t_s - 0.0 == p.cfg.command_timeout_s  # tick 5: age exactly the timeout
+    assert advance_checked(p, 2.0) and p.command_timeouts == 0
+    assert advance_checked(p, 0.0) and p.command_timeouts == 1  # tick 6: older than the timeout
+
+
+def test_integrate_to_a_fraction_of_a_tick_uses_one_substep():
+    p = make()
+    drv = Driver()
+    p.emit()
+    drv.send(p, 3.0)
+    x0, h = p.x, DT / 8
+    p.integrate_to(h)
+    assert p.x == rk4_step(locked_output, 0.0, x0, 3.0, PARAMS, h, 1) and p.t_s == h
+
+
+def test_state_dependent_disturbance_and_its_clipping_in_truth():
+    link = WeightedLinkParams()
+    grab = load_profile("hold_push", ["disturbances[3].t_start_s=0.0"]).disturbances[3:4]
+    p = make(params=link, disturbance_specs=tuple(grab), initial_spring_torque_nm=2.0)
+    dist = DisturbanceSet.from_specs(list(grab), 0.1)
+    for _ in range(10):
+        p.emit()
+        p.advance()
+    q, qd = joint_state(p.x)
+    assert q != 0.0 and qd != 0.0
+    truth = frames.parse_plant_truth(CODEC, p.emit()[1][1])
+    assert truth.tau_ext_nm == pytest.approx(dist.torque(p.t_s, q, qd), abs=1e-3)
+    big = load_profile("hold_push", ["disturbances[0].t_s=0.0", "disturbances[0].peak_nm=-40.0"]).disturbances[:1]
+    p = make(params=link, disturbance_specs=tuple(big), duration_s=0.2)
+    for _ in range(500):  # to the middle of the 0.2 s half-sine push: -40 N m
+        p.advance()
+    assert frames.parse_plant_truth(CODEC, p.emit()[1][1]).tau_ext_nm == pytest.approx(-32.767, abs=1e-9)
