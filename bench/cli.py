@@ -129,11 +129,14 @@ def _progress_printer():
 @app.command()
 @handle_errors
 def report(recording: Annotated[Path, typer.Argument(help="a run's MCAP recording")], png: PngOpt = None,
-           as_json: JsonOpt = False) -> None:
+           as_json: JsonOpt = False,
+           profile: Annotated[str | None, typer.Option("--profile", help="judge against this profile (name or path) instead of the attached one")] = None) -> None:
     """Judge a recording again, from the recording alone (its profile, DBC and frames)."""
+    from bench.profiles import load_profile
     from bench.report.judge import judge_recording
 
-    raise typer.Exit(_emit_report(judge_recording(recording, png=png), None, as_json))
+    prof = load_profile(profile) if profile is not None else None
+    raise typer.Exit(_emit_report(judge_recording(recording, png=png, profile=prof), None, as_json))
 
 
 @app.command()
@@ -187,6 +190,26 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
     from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
 
     rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
+                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
+    typer.echo(rows_json(rows) if as_json else format_table(rows))
+    raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
+
+
+@app.command()
+@handle_errors
+def mutants(profile: Annotated[list[str] | None, typer.Option("--profile", help="profile to run the mutants on (repeatable; default: every shipped one)")] = None,
+            only: Annotated[list[str] | None, typer.Option("--only", help="run only this mutant (repeatable)")] = None,
+            set_: SetOpt = None, as_json: JsonOpt = False) -> None:
+    """Mutant matrix: deliberately broken bench variants, offline, judged by each profile's own limits.
+
+    Exit 0 when every unmutated profile passes and every applicable mutant fails (or is exempted by the
+    profile, with its reason), else 1.
+    """
+    import sys
+
+    from bench.mutants.matrix import format_table, matrix_ok, rows_json, run_matrix
+
+    rows = run_matrix(profile or None, only=only, overrides=set_ or (),
                       progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
     typer.echo(rows_json(rows) if as_json else format_table(rows))
     raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)

@@ -256,9 +256,7 @@ class _CorruptStage(_FrameStage):
         if how == "bad_crc":
             if not protected or not self.select():
                 return [(fid, data)]
-            b = bytearray(pl.fix_crc(mspec, data))
-            b[0] ^= 0xFF
-            new = bytes(b)
+            new = bytes((data[0] ^ 0xFF,)) + data[1:]  # the sender's CRC is right: its complement is not
         elif how == "bit_flip":
             if not data or not self.select():
                 return [(fid, data)]
@@ -374,8 +372,9 @@ class _ForeignStage(_GenStage):
         if name is None:
             return x, payload  # type: ignore[return-value]
         c = self.counters.get((name, x), 0)
-        self.counters[(name, x)] = (c + 1) % 16
-        return pl.nominal_payload(self.bus._codec, name, x, c)
+        self.counters[(name, x)] = c + 1  # a frame count: 12-bit freshness streams need it whole
+        codec = self.bus._codec
+        return pl.nominal_payload(codec, name, x, c if codec.spec(name).e2e_extended else c % 16)
 
 
 class _InsertStage(_GenStage):
@@ -457,8 +456,13 @@ class FaultyBus:
         self._classes = {s.message_class: s for s in codec.messages.values()}
         self._stages: list[_FrameStage] = []
         self._gens: list[_GenStage] = []
+        from bench.faults import attacks  # the attack stages (issue 12) build on this module's
+
         for i, f in enumerate(self.faults):
-            if isinstance(f, Flood):
+            st = attacks.make_stage(self, i, f)
+            if st is not None:
+                (self._stages if isinstance(st, _FrameStage) else self._gens).append(st)  # type: ignore[arg-type]
+            elif isinstance(f, Flood):
                 self._gens.append(_FloodStage(self, i, f))
             elif isinstance(f, Foreign):
                 self._gens.append(_ForeignStage(self, i, f))
@@ -649,6 +653,8 @@ class FaultyBus:
                             self._pipe(j + 1, rel, now)
         finally:
             self._closed = True
+            for g in self._gens:  # one-shot attacks undo what they changed (clock_step)
+                getattr(g, "close", lambda: None)()
             self._inner.close()
 
     def __enter__(self) -> FaultyBus:

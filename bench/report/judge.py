@@ -115,20 +115,25 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
         counts_per_rev=profile.rig.encoders.counts_per_rev,
         duration_s=profile.duration_s,
         setpoint_period_ticks=profile.setpoint_decimation if lockstep else None,
+        feedforward_period_ticks=profile.setpoint_decimation if profile.controller.feedforward else None,
     )
 
 
-def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Report:
-    """Judge one recording against its profile's limits; write the plot to ``png`` if given."""
-    return judge_run(read_recording(path), png=png)
+def judge_recording(path: str | Path, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
+    """Judge one recording against its profile's limits; write the plot to ``png`` if given.
+
+    ``profile``: judge against this profile (its signal and limits) instead of the attached one, e.g.
+    to check that a run recorded with a modified profile did follow the shipped one."""
+    return judge_run(read_recording(path), png=png, profile=profile)
 
 
-def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
+def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
     """Judge a recording (read from a file, or the frames a run just recorded)."""
-    profile = recording_profile(rec)
+    profile = profile or recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
-    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s)
+    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
+                              setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s)
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             metrics.update({k: v for k, v in ev.items() if k != "kind"})
