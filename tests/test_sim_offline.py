@@ -117,7 +117,7 @@ def test_recording_carries_the_judged_metrics_and_limits(step_runs):
         assert m["metrics"][key] == pytest.approx(val, nan_ok=True), key
     recorded = [(r["metric"], r["op"], r["limit"]) for r in m["limits"]]
     assert set((lim.metric, lim.op, lim.value) for lim in prof.limits) <= set(recorded)  # (+ the judge's own)
-    ops = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt}
+    ops = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt, "==": operator.eq}
     for r in m["limits"]:  # each verdict is its value against its limit
         assert r["passed"] is ops[r["op"]](r["value"], r["limit"]), r
     assert m["passed"] is all(r["passed"] for r in m["limits"])
