@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import math
+import random
 import struct
 import subprocess
 import sys
@@ -21,20 +22,8 @@ from bench.protocol import Codec, frames
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "dbc" / "sea_bench.dbc"
-LOADED = Codec.load()
-NAMES = list(LOADED.messages)
-CODEC = LOADED  # for the tests: a codec compiled during the test session (_fresh_codec)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _fresh_codec():
-    """Every test here runs against a codec compiled from the DBC text in the test session, not the one
-    built at import, so that the compile step (layouts, ranges, the generated encoders and decoders)
-    is itself under test, also where tests run in a process forked after import (mutation testing)."""
-    global CODEC
-    CODEC = Codec.from_string(LOADED.dbc_text, source=str(DBC))
-    yield
-    CODEC = LOADED
+CODEC = Codec.load()
+NAMES = list(CODEC.messages)
 
 
 def crc(payload7: bytes, data_id: int, node: int = 1, session: int = 0, freshness: int = 0) -> int:
@@ -99,7 +88,7 @@ def test_load_is_cached_and_missing_dbc_raises(tmp_path, monkeypatch):
     with pytest.raises(ProtocolError, match="cannot be loaded"):
         Codec.load(bad)
     monkeypatch.setenv("SEA_BENCH_DBC", str(DBC))
-    assert Codec.load() is LOADED
+    assert Codec.load() is CODEC
 
 
 # ------------------------------------------------------------------ known vectors (hand-derived)
@@ -225,6 +214,42 @@ def raw_signals(draw, name):
             raw = draw(st.integers(sg.raw_min, sg.raw_max))
             out[sg.name] = _raw_to_phys(sg, raw)
     return out
+
+
+def test_codec_compiled_in_the_test_agrees_with_cantools():
+    """A codec compiled here (the module's CODEC was compiled at import, before any test ran): its
+    generated encoders and decoders agree with cantools on random in-range values and random bytes,
+    and refuse out-of-range values naming the signal."""
+    fresh = Codec.from_string(CODEC.dbc_text, source="fresh.dbc")
+    assert fresh.protocol_version == CODEC.protocol_version and fresh.node_ids == CODEC.node_ids
+    rng = random.Random(14)
+    for name, spec in fresh.messages.items():
+        assert (spec.frame_id, spec.protected, spec.message_class) == \
+            (CODEC.messages[name].frame_id, CODEC.messages[name].protected, CODEC.messages[name].message_class)
+        for _ in range(60):
+            sig = {sg.name: (struct.unpack("<f", struct.pack("<f", rng.uniform(-1e6, 1e6)))[0] if sg.is_float
+                             else _raw_to_phys(sg, rng.randint(sg.raw_min, sg.raw_max))) for sg in spec.signals}
+            fid, fast = fresh.encode(name, sig)
+            assert fid == spec.frame_id and fast == CODEC.reference_encode(name, sig), (name, sig)
+            assert fresh.decode(fid, fast).signals == CODEC.reference_decode(name, fast)
+            payload = bytes(rng.randrange(256) for _ in range(8))
+            ref = CODEC.reference_decode(name, payload)
+            try:
+                got = fresh.decode(fid, payload).signals
+            except ProtocolError as exc:
+                assert "outside the DBC range" in str(exc) or "value table" in str(exc), exc
+                continue
+            assert got.keys() == ref.keys()
+            for k, v in ref.items():
+                assert (math.isnan(got[k]) if isinstance(v, float) and math.isnan(v) else got[k] == v), (name, k)
+        for sg in spec.signals:
+            if sg.is_float or (spec.protected and sg.name in {"CRC", "AliveCounter"}):
+                continue
+            base = {s.name: _raw_to_phys(s, s.raw_min) for s in spec.signals
+                    if not (spec.protected and s.name in {"CRC", "AliveCounter"})}
+            for raw in (sg.raw_max + 1, sg.raw_min - 1):
+                with pytest.raises(ProtocolError, match=f"{name} .*{sg.name}"):
+                    fresh.encode(name, {**base, sg.name: _raw_to_phys(sg, raw)}, counter=0 if spec.protected else None)
 
 
 @pytest.mark.parametrize("name", NAMES)
