@@ -336,9 +336,9 @@ _LINK = ["rig.link_mass_kg=3.5", "rig.link_length_m=0.25", "rig.link_inertia_kgm
 
 def test_config_from_a_locked_profile():
     prof = load_profile("step", [*_RIG, "controller.transport_delay_ticks=2", "timeouts.command_s=0.004",
-                                 "truth_decimation=3"])
+                                 "truth_decimation=3", "rig.tau_limit_nm=31.0"])
     c = PlantConfig.from_profile(prof, driver_node_id=3)
-    assert c.params == LockedParams(0.031, 1.3, 280.0)
+    assert c.params == LockedParams(0.031, 1.3, 280.0) and c.tau_limit_nm == 31.0
     assert (c.transport_delay_ticks, c.driver_node_id, c.command_timeout_s, c.truth_decimation) == (2, 3, 0.004, 3)
     assert (c.dt_s, c.duration_s, c.substeps) == (prof.controller.dt_s, prof.duration_s, prof.rig.substeps)
     assert PlantConfig.from_profile(prof).driver_node_id == 1
@@ -467,3 +467,38 @@ def test_state_dependent_disturbance_and_its_clipping_in_truth():
     for _ in range(500):  # to the middle of the 0.2 s half-sine push: -40 N m
         p.advance()
     assert frames.parse_plant_truth(CODEC, p.emit()[1][1]).tau_ext_nm == pytest.approx(-32.767, abs=1e-9)
+
+
+def test_disabled_command_with_torque_is_counted_and_applied_as_zero():
+    p = make()
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, 1.5, 0, 0, enabled=False), 0.0)
+    p.on_frame(*frames.motor_command(CODEC, -2.5, 0, 1, enabled=False), 0.0)
+    assert p.invalid_commands == 2 and p.tau_m == 0.0 and p.commands_applied == 2
+    assert [ev[1:] for ev in p.events] == [("invalid_command", {"tau_m_nm": 1.5, "enabled": False}),
+                                           ("invalid_command", {"tau_m_nm": -2.5, "enabled": False})]
+    p.on_frame(*frames.motor_command(CODEC, 0.0, 0, 2, enabled=False), 0.0)  # the rule: disabled = zero
+    assert p.invalid_commands == 2 and p.tau_applied_max_nm == 0.0
+
+
+@pytest.mark.parametrize("tau, applied", [(30.5, 30.0), (-31.0, -30.0), (30.0, 30.0), (-30.0, -30.0)])
+def test_command_beyond_the_rig_limit_is_clamped_and_counted(tau, applied):
+    p = make(tau_limit_nm=30.0)
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, 1.0, 0, 0), 0.0)
+    p.on_frame(*frames.motor_command(CODEC, tau, 0, 1), 0.0)
+    over = abs(tau) > 30.0
+    assert p.tau_m == applied and p.tau_applied_max_nm == 30.0
+    assert p.torque_limit_violations == int(over)
+    assert [ev[1:] for ev in p.events] == ([("torque_limit_violation", {"tau_m_nm": tau, "limit_nm": 30.0})]
+                                          if over else [])
+    p.on_frame(*frames.motor_command(CODEC, 32.0, 0, 2), 0.0)
+    assert p.torque_limit_violations == int(over) + 1
+
+
+def test_largest_applied_torque_is_kept():
+    p = make()
+    p.emit()
+    for i, tau in enumerate((1.0, -3.5, 2.0, 3.5)):
+        p.on_frame(*frames.motor_command(CODEC, tau, 0, i), 0.0)
+    assert p.tau_applied_max_nm == 3.5
