@@ -270,7 +270,7 @@ def test_batch_parameters_of_different_lengths_are_refused(name):
     params[name] = np.full(3, _GOOD[name])
     with pytest.raises(ConfigError) as err:
         ResClfQpBatch(**params)
-    assert err.value.field == "J" and "parameter arrays must have the same length" in str(err.value)
+    assert err.value.field == "J" and str(err.value).endswith(" parameter arrays must have the same length")
 
 
 def test_batch_accepts_infinite_tau_max_and_keeps_each_runs_p_eps():
