@@ -82,9 +82,19 @@ def test_attack_spec_errors_name_the_field(fault, field, words):
 def test_unknown_class_is_exit_2():
     p = subprocess.run([sys.executable, "-m", "bench.cli", "faults", "--only", "nope"], capture_output=True,
                        text=True, timeout=60)
-    assert p.returncode == 2 and "unknown fault class" in p.stderr
-    with pytest.raises(Exception):
-        select(["nope"])
+    assert p.returncode == 2 and "unknown fault class nope" in p.stderr
+
+
+def test_select_refuses_an_unknown_class_naming_it_and_the_known_ones():
+    with pytest.raises(ConfigError) as err:
+        select(["drop_setpoint", "nope"])
+    assert err.value.field == "--only"
+    assert "unknown fault class nope;" in str(err.value) and "drop_setpoint" in str(err.value)
+
+
+def test_select_keeps_only_the_named_classes():
+    assert [s.name for s in select(["flood", "drop_setpoint"])] == [n for n in NAMES if n in ("flood", "drop_setpoint")]
+    assert select([]) == select(None) and len(select(None)) == len(NAMES)
 
 
 @pytest.mark.slow

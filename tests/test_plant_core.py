@@ -9,8 +9,17 @@ import pytest
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
 from plant_emulator.core import PlantConfig, PlantCore
+from plant_emulator.disturbances import DisturbanceSet
+from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
-from plant_emulator.models import LockedParams, locked_output, spring_torque
+from plant_emulator.models import (
+    LockedParams,
+    WeightedLinkParams,
+    joint_state,
+    locked_output,
+    motor_angle,
+    spring_torque,
+)
 
 CODEC = Codec.load()
 DT = 1.0 / 5000.0
@@ -297,3 +306,199 @@ def test_transport_delay_recovery_after_timeout_does_not_apply_expired_torque():
     p.emit()
     drv.send(p, 0.0)  # due on tick 14
     assert advance_checked(p, 0.0)  # tick 12: nothing valid is due yet: zero torque
+
+
+def test_command_still_queued_when_the_timeout_fires_is_never_applied():
+    """Delay (10 ticks) longer than the timeout (1 ms = 5 ticks): the 10 N m command is still in the
+    delay queue when the watchdog fires (tick 6); fresh commands from tick 8 on must not release it
+    on tick 10, when it would have been due."""
+    p = make(transport_delay_ticks=10)
+    drv = Driver()
+    p.emit()
+    drv.send(p, 10.0)  # due on tick 10
+    for _ in range(8):
+        assert advance_checked(p, 0.0)  # nothing due yet, then timed out: zero torque
+    assert p.command_timeouts == 1
+    for n in range(8, 18):  # fresh commands every tick, each due 10 ticks later (from tick 18 on)
+        p.emit()
+        drv.send(p, 0.5)
+        assert advance_checked(p, 0.0), n  # zero torque, not the expired 10 N m (due on tick 10)
+    p.emit()
+    drv.send(p, 0.5)
+    assert advance_checked(p, 0.5)  # tick 18: the first fresh command, delayed 10 ticks
+
+
+# ------------------------------------------------------------------ configuration and wiring
+_RIG = ["rig.J_kgm2=0.031", "rig.b_nms=1.3", "rig.k_nm_per_rad=280.0"]
+_LINK = ["rig.link_mass_kg=3.5", "rig.link_length_m=0.25", "rig.link_inertia_kgm2=0.002",
+         "rig.joint_damping_nms=0.07", "rig.joint_coulomb_nm=0.03", "rig.gravity_mps2=9.7"]
+
+
+def test_config_from_a_locked_profile():
+    prof = load_profile("step", [*_RIG, "controller.transport_delay_ticks=2", "timeouts.command_s=0.004",
+                                 "truth_decimation=3", "rig.tau_limit_nm=31.0"])
+    c = PlantConfig.from_profile(prof, driver_node_id=3)
+    assert c.params == LockedParams(0.031, 1.3, 280.0) and c.tau_limit_nm == 31.0
+    assert (c.transport_delay_ticks, c.driver_node_id, c.command_timeout_s, c.truth_decimation) == (2, 3, 0.004, 3)
+    assert (c.dt_s, c.duration_s, c.substeps) == (prof.controller.dt_s, prof.duration_s, prof.rig.substeps)
+    assert PlantConfig.from_profile(prof).driver_node_id == 1
+
+
+def test_config_from_a_weighted_link_profile():
+    c = PlantConfig.from_profile(load_profile("weighted_sine", [*_RIG, *_LINK]))
+    assert c.params == WeightedLinkParams(J_kgm2=0.031, b_nms=1.3, k_nm_per_rad=280.0, link_mass_kg=3.5,
+                                          link_length_m=0.25, link_inertia_kgm2=0.002, joint_damping_nms=0.07,
+                                          joint_coulomb_nm=0.03, gravity_mps2=9.7)
+
+
+def test_a_fresh_plant_has_counted_nothing():
+    p = make()
+    assert (p.commands_applied, p.late_cycles, p.command_timeouts, p.stale_commands, p.rejected_frames) == (0,) * 5
+    assert p.last_command_seq is None and p.tau_m == 0.0 and p.tick == 0
+    hb = frames.parse_heartbeat(CODEC, p.heartbeat(0.0)[0][1])
+    assert (hb.state, hb.fault_code, hb.rejected_frames, hb.late_cycles) == ("RUNNING", "NONE", 0, 0)
+
+
+def test_encoders_use_their_own_noise_and_seed():
+    p = make(motor_noise_counts=3.0, joint_noise_counts=5.0, seed=4, initial_spring_torque_nm=0.0)
+    motor, joint = Encoder(CPR, 3.0, seed=8), Encoder(CPR, 5.0, seed=9)
+    for n in range(20):
+        enc = frames.parse_encoder_feedback(CODEC, p.emit()[0][1])
+        q, _qd = joint_state(p.x)
+        assert (enc.seq, enc.motor_counts, enc.joint_counts) == (n, motor.counts(motor_angle(p.x), n),
+                                                                 joint.counts(q, n))
+        p.advance()
+
+
+def test_plant_serves_only_its_driver_node_id():
+    p = make(driver_node_id=2)
+    out = p.emit()
+    assert [fid for fid, _ in out] == [CODEC.frame_id("EncoderFeedback", 2), CODEC.frame_id("PlantTruth", 2)]
+    p.on_frame(*frames.motor_command(CODEC, 3.0, 0, 0, node_id=1), 0.0)  # another axis' command
+    assert p.commands_applied == 0
+    p.on_frame(*frames.motor_command(CODEC, 3.0, 0, 0, node_id=2), 0.0)
+    assert p.commands_applied == 1 and p.tau_m == 3.0 and p.last_command_seq == 0
+
+
+def test_disturbance_acts_on_the_joint_and_is_reported_in_truth():
+    push = load_profile("hold_push", ["disturbances[0].t_s=0.0"]).disturbances[:1]
+    link = WeightedLinkParams()
+    p, free = make(params=link, disturbance_specs=tuple(push)), make(params=link)
+    dist = DisturbanceSet.from_specs(list(push), 0.1)
+    for _ in range(10):
+        p.emit()
+        free.emit()
+        p.advance()
+        free.advance()
+    out = p.emit()
+    q, qd = joint_state(p.x)
+    truth = frames.parse_plant_truth(CODEC, out[1][1])
+    assert truth.tau_ext_nm == pytest.approx(dist.torque(p.t_s, q, qd), abs=1e-3) and truth.tau_ext_nm > 0.01
+    assert frames.parse_plant_truth(CODEC, free.emit()[1][1]).tau_ext_nm == 0.0
+    assert joint_state(p.x)[1] > joint_state(free.x)[1]  # pushed forward
+
+
+@pytest.mark.parametrize("tau", [40.0, -40.0])
+def test_truth_spring_torque_beyond_the_frame_range_is_clipped(tau):
+    truth = frames.parse_plant_truth(CODEC, make(initial_spring_torque_nm=tau).emit()[1][1])
+    assert truth.tau_s_true_nm == pytest.approx(math.copysign(32.767, tau), abs=1e-9)
+
+
+def test_counters_count_every_event():
+    p = make()
+    drv = Driver()
+    for _ in range(3):
+        p.emit()
+        drv.send(p, 1.0)
+        p.advance()
+    assert p.commands_applied == 3
+    for _ in range(2):
+        drv.send(p, 9.0, echo=p.tick - 3)  # stale
+    assert p.stale_commands == 2 and p.rejected_frames == 2
+    for _ in range(2):  # two separate command losses: two timeouts, each with its event
+        for _ in range(8):
+            p.advance()
+        p.emit()
+        drv.send(p, 0.0)
+        p.advance()
+    assert p.command_timeouts == 2
+    events = [ev for ev in p.events if ev[1] == "command_timeout"]
+    assert len(events) == 2 and events[0][2] == {"last_command_s": pytest.approx(2 * DT)}
+    p.late_cycles = 7  # counted by the realtime loop, reported by the core
+    assert frames.parse_heartbeat(CODEC, p.heartbeat(1.0)[0][1]).late_cycles == 7
+
+
+def test_command_exactly_as_old_as_the_timeout_still_holds():
+    p = make(command_timeout_s=5 * DT)
+    drv = Driver()
+    p.emit()
+    drv.send(p, 2.0)  # at t = 0
+    for _ in range(5):
+        p.advance()
+    assert p.t_s - 0.0 == p.cfg.command_timeout_s  # tick 5: age exactly the timeout
+    assert advance_checked(p, 2.0) and p.command_timeouts == 0
+    assert advance_checked(p, 0.0) and p.command_timeouts == 1  # tick 6: older than the timeout
+
+
+def test_integrate_to_a_fraction_of_a_tick_uses_one_substep():
+    p = make()
+    drv = Driver()
+    p.emit()
+    drv.send(p, 3.0)
+    x0, h = p.x, DT / 8
+    p.integrate_to(h)
+    assert p.x == rk4_step(locked_output, 0.0, x0, 3.0, PARAMS, h, 1) and p.t_s == h
+
+
+def test_state_dependent_disturbance_and_its_clipping_in_truth():
+    link = WeightedLinkParams()
+    grab = load_profile("hold_push", ["disturbances[3].t_start_s=0.0"]).disturbances[3:4]
+    p = make(params=link, disturbance_specs=tuple(grab), initial_spring_torque_nm=2.0)
+    dist = DisturbanceSet.from_specs(list(grab), 0.1)
+    for _ in range(10):
+        p.emit()
+        p.advance()
+    q, qd = joint_state(p.x)
+    assert q != 0.0 and qd != 0.0
+    truth = frames.parse_plant_truth(CODEC, p.emit()[1][1])
+    assert truth.tau_ext_nm == pytest.approx(dist.torque(p.t_s, q, qd), abs=1e-3)
+    big = load_profile("hold_push", ["disturbances[0].t_s=0.0", "disturbances[0].peak_nm=-40.0"]).disturbances[:1]
+    p = make(params=link, disturbance_specs=tuple(big), duration_s=0.2)
+    for _ in range(500):  # to the middle of the 0.2 s half-sine push: -40 N m
+        p.advance()
+    assert frames.parse_plant_truth(CODEC, p.emit()[1][1]).tau_ext_nm == pytest.approx(-32.767, abs=1e-9)
+
+
+def test_disabled_command_with_torque_is_counted_and_applied_as_zero():
+    p = make()
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, 1.5, 0, 0, enabled=False), 0.0)
+    p.on_frame(*frames.motor_command(CODEC, -2.5, 0, 1, enabled=False), 0.0)
+    assert p.invalid_commands == 2 and p.tau_m == 0.0 and p.commands_applied == 2
+    assert [ev[1:] for ev in p.events] == [("invalid_command", {"tau_m_nm": 1.5, "enabled": False}),
+                                           ("invalid_command", {"tau_m_nm": -2.5, "enabled": False})]
+    p.on_frame(*frames.motor_command(CODEC, 0.0, 0, 2, enabled=False), 0.0)  # the rule: disabled = zero
+    assert p.invalid_commands == 2 and p.tau_applied_max_nm == 0.0
+
+
+@pytest.mark.parametrize("tau, applied", [(30.5, 30.0), (-31.0, -30.0), (30.0, 30.0), (-30.0, -30.0)])
+def test_command_beyond_the_rig_limit_is_clamped_and_counted(tau, applied):
+    p = make(tau_limit_nm=30.0)
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, 1.0, 0, 0), 0.0)
+    p.on_frame(*frames.motor_command(CODEC, tau, 0, 1), 0.0)
+    over = abs(tau) > 30.0
+    assert p.tau_m == applied and p.tau_applied_max_nm == 30.0
+    assert p.torque_limit_violations == int(over)
+    assert [ev[1:] for ev in p.events] == ([("torque_limit_violation", {"tau_m_nm": tau, "limit_nm": 30.0})]
+                                          if over else [])
+    p.on_frame(*frames.motor_command(CODEC, 32.0, 0, 2), 0.0)
+    assert p.torque_limit_violations == int(over) + 1
+
+
+def test_largest_applied_torque_is_kept():
+    p = make()
+    p.emit()
+    for i, tau in enumerate((1.0, -3.5, 2.0, 3.5)):
+        p.on_frame(*frames.motor_command(CODEC, tau, 0, i), 0.0)
+    assert p.tau_applied_max_nm == 3.5

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import math
+import random
 import struct
 import subprocess
 import sys
@@ -215,6 +216,42 @@ def raw_signals(draw, name):
     return out
 
 
+def test_codec_compiled_in_the_test_agrees_with_cantools():
+    """A codec compiled here (the module's CODEC was compiled at import, before any test ran): its
+    generated encoders and decoders agree with cantools on random in-range values and random bytes,
+    and refuse out-of-range values naming the signal."""
+    fresh = Codec.from_string(CODEC.dbc_text, source="fresh.dbc")
+    assert fresh.protocol_version == CODEC.protocol_version and fresh.node_ids == CODEC.node_ids
+    rng = random.Random(14)
+    for name, spec in fresh.messages.items():
+        assert (spec.frame_id, spec.protected, spec.message_class) == \
+            (CODEC.messages[name].frame_id, CODEC.messages[name].protected, CODEC.messages[name].message_class)
+        for _ in range(60):
+            sig = {sg.name: (struct.unpack("<f", struct.pack("<f", rng.uniform(-1e6, 1e6)))[0] if sg.is_float
+                             else _raw_to_phys(sg, rng.randint(sg.raw_min, sg.raw_max))) for sg in spec.signals}
+            fid, fast = fresh.encode(name, sig)
+            assert fid == spec.frame_id and fast == CODEC.reference_encode(name, sig), (name, sig)
+            assert fresh.decode(fid, fast).signals == CODEC.reference_decode(name, fast)
+            payload = bytes(rng.randrange(256) for _ in range(8))
+            ref = CODEC.reference_decode(name, payload)
+            try:
+                got = fresh.decode(fid, payload).signals
+            except ProtocolError as exc:
+                assert "outside the DBC range" in str(exc) or "value table" in str(exc), exc
+                continue
+            assert got.keys() == ref.keys()
+            for k, v in ref.items():
+                assert (math.isnan(got[k]) if isinstance(v, float) and math.isnan(v) else got[k] == v), (name, k)
+        for sg in spec.signals:
+            if sg.is_float or (spec.protected and sg.name in {"CRC", "AliveCounter"}):
+                continue
+            base = {s.name: _raw_to_phys(s, s.raw_min) for s in spec.signals
+                    if not (spec.protected and s.name in {"CRC", "AliveCounter"})}
+            for raw in (sg.raw_max + 1, sg.raw_min - 1):
+                with pytest.raises(ProtocolError, match=f"{name} .*{sg.name}"):
+                    fresh.encode(name, {**base, sg.name: _raw_to_phys(sg, raw)}, counter=0 if spec.protected else None)
+
+
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
@@ -341,13 +378,18 @@ def test_resolution_rounds_to_nearest_step():
     assert CODEC.decode(0x41, b).signals["TauDDdot"] == 78957
 
 
-def test_bench_ranges_fit():
+def test_bench_ranges_fit_and_round_trip_within_resolution():
     # |tau| <= 30 N m; chirp to 20 Hz, 5 N m: tau_dot <= 2*pi*20*5 = 628 N m/s, tau_ddot <= 79e3 N m/s^2
     w = 2 * math.pi * 20
     for tau, td, tdd in ((30.0, 5 * w, 5 * w * w), (-30.0, -5 * w, -5 * w * w)):
-        frames.torque_setpoint(CODEC, tau, td, tdd, 0)
-        frames.motor_command(CODEC, tau, 0, 0)
-        frames.driver_telemetry(CODEC, tau, tau, 1e10)
+        sp = frames.parse_torque_setpoint(CODEC, frames.torque_setpoint(CODEC, tau, td, tdd, 0)[1])
+        assert (sp.tau_d_nm, sp.tau_d_dot_nm_s, sp.tau_d_ddot_nm_s2) == \
+            (pytest.approx(tau, abs=5e-4), pytest.approx(td, abs=5e-3), pytest.approx(tdd, abs=0.5))
+        mc = frames.parse_motor_command(CODEC, frames.motor_command(CODEC, tau, 0, 0)[1])
+        assert mc.tau_m_nm == pytest.approx(tau, abs=5e-4)
+        tl = frames.parse_driver_telemetry(CODEC, frames.driver_telemetry(CODEC, tau, tau, 1e10)[1])
+        assert (tl.tau_s_nm, tl.tau_m_nm) == (pytest.approx(tau, abs=5e-4), pytest.approx(tau, abs=5e-4))
+        assert tl.v == pytest.approx(1e10, rel=1e-6)  # a float32 signal
         frames.plant_truth(CODEC, tau, math.pi, 30.0, tau)
 
 
