@@ -166,11 +166,13 @@ def test_invalid_inputs():
 
 def test_parameter_the_driver_refuses_is_a_config_error():
     base = load_profile("step", ["duration_s=0.05"])
-    # a valid profile value the driver's ParamSet range check refuses (EPS_INV in [1, 1e5])
-    assert load_profile("step", ["controller.eps_inv=200000.0"]).controller.eps_inv == 2e5
-    with pytest.raises(ConfigError, match="driver refuses EPS_INV") as ei:
+    # a value the driver's ParamSet range check refuses (EPS_INV in [1, 1e5]): the profile already
+    # refuses it, and so does the batch given it directly, naming the field
+    with pytest.raises(ConfigError, match=r"controller\.eps_inv.*outside the driver's range"):
+        load_profile("step", ["controller.eps_inv=200000.0"])
+    with pytest.raises(ConfigError, match="EPS_INV") as ei:
         run_batch(base, [{}, {"controller.eps_inv": 2e5}])
-    assert ei.value.field == "controller.eps_inv"
+    assert "controller.eps_inv" in str(ei.value)
 
 
 def test_one_period_encoder_timeout_is_healthy_in_both(tmp_path):
