@@ -1,10 +1,12 @@
 """``bench``: the SEA bench's command line (thin: parse, call one library function, map errors).
 
-Exit codes: 0 every limit passed, 1 a limit failed, 2 invalid input, 3 the run could not complete.
+Exit codes: 0 every limit passed, 1 a limit failed, 2 invalid input, 3 the run could not complete,
+4 the run is INVALID (the rig did not keep real time: no verdict).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -15,6 +17,7 @@ from bench.cli_common import (
     EXIT_ABORTED,
     EXIT_FAIL,
     EXIT_PASS,
+    EXIT_RUN_INVALID,
     BitrateOpt,
     ChannelOpt,
     DataBitrateOpt,
@@ -52,7 +55,12 @@ def _emit_report(report, path: Path | None, as_json: bool) -> int:
         typer.echo(metrics_table(report))
         if path is not None:
             typer.echo(f"recording: {path}")
-    return EXIT_PASS if report.passed else EXIT_FAIL
+    return verdict_exit_code(report.verdict)
+
+
+def verdict_exit_code(verdict: str) -> int:
+    """0 PASS, 1 FAIL, 4 INVALID."""
+    return {"PASS": EXIT_PASS, "FAIL": EXIT_FAIL, "INVALID": EXIT_RUN_INVALID}.get(verdict, EXIT_ABORTED)
 
 
 @app.command()
@@ -92,6 +100,7 @@ def run(
     output: OutOpt = None,
     as_json: JsonOpt = False,
     png: PngOpt = None,
+    retries: Annotated[int, typer.Option("--retries", min=0, max=100, help="rerun an INVALID run (the rig did not keep real time) up to N times; every attempt is recorded")] = 2,
 ) -> None:
     """Run PROFILE over CAN: plant emulator and motor driver as child processes (or --attach), recorded and judged."""
     from bench.profiles import load_profile
@@ -100,17 +109,35 @@ def run(
 
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
-    out = output or default_output(prof, "attached" if attach else mode)
-    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png)
+    first = output or default_output(prof, "attached" if attach else mode)
+    base = RunOptions(bus=cfg, output=first, mode=mode, attach=attach, driver_node_id=node_id, png=png)
     if not as_json:
         echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
-    outcome = run_on_bus(prof, opts, progress=_progress_printer() if is_tty() and not as_json else None)
-    if outcome.aborted:
+    attempts: list[dict] = []
+    for i in range(retries + 1):
+        out = first if i == 0 else first.with_name(f"{first.stem}.retry{i}{first.suffix}")
+        outcome = run_on_bus(prof, dataclasses.replace(base, output=out), progress=_progress_printer() if is_tty() and not as_json else None)
+        reason = outcome.report.invalid_reason if outcome.report is not None else None
+        attempts.append({"recording": str(out), "verdict": outcome.verdict, "invalid_reason": reason})
+        if outcome.verdict != "INVALID":
+            break
+        more = i < retries
+        echo_err(f"bench: attempt {i + 1} INVALID ({reason}); recording kept: {out}"
+                 + ("; running again" if more else ""))
+    report = outcome.report
+    extra = {"attempts": attempts, "recording": str(out)}
+    if outcome.aborted and outcome.verdict != "INVALID":
         echo_err(f"error: run aborted: {outcome.aborted}; driver disabled, children stopped; recording: {out}")
-        if as_json and outcome.report is not None:
-            typer.echo(json.dumps({"aborted": outcome.aborted, **outcome.report.as_dict()}, indent=2))
+        if as_json and report is not None:
+            typer.echo(json.dumps({"aborted": outcome.aborted, **report.as_dict(), **extra}, indent=2))
         raise typer.Exit(EXIT_ABORTED)
-    raise typer.Exit(_emit_report(outcome.report, out, as_json))
+    if as_json:
+        body = {**report.as_dict(), **extra}
+        if outcome.aborted:
+            body["aborted"] = outcome.aborted
+        typer.echo(json.dumps(body, indent=2, sort_keys=True))
+        raise typer.Exit(verdict_exit_code(report.verdict))
+    raise typer.Exit(_emit_report(report, out, as_json))
 
 
 def _progress_printer():

@@ -4,7 +4,8 @@ Library code raises :class:`bench.errors.BenchError` / :class:`plant_emulator.er
 only here do they become messages on stderr and exit codes:
 
 - 0: the run passed every limit; 1: a limit failed; 2: invalid input (profile, option, DBC, file);
-- 3: the run could not complete (a child died, a node did not answer, interrupted, bus failure).
+- 3: the run could not complete (a child died, a node did not answer, interrupted, bus failure);
+- 4: the run is INVALID: the rig broke its real-time contract (profile ``realtime:``), no verdict.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import typer
 from bench.errors import BenchError, ConfigError, ProtocolError, RecordingError, RunError, TransportError
 from plant_emulator.errors import PlantError
 
-EXIT_PASS, EXIT_FAIL, EXIT_INVALID, EXIT_ABORTED = 0, 1, 2, 3
+EXIT_PASS, EXIT_FAIL, EXIT_INVALID, EXIT_ABORTED, EXIT_RUN_INVALID = 0, 1, 2, 3, 4
 
 F = TypeVar("F", bound=Callable[..., Any])
 

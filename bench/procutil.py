@@ -5,6 +5,8 @@
 - :func:`die_with_parent` asks the kernel (Linux ``PR_SET_PDEATHSIG``) to send SIGTERM when the
   parent dies, so a killed bench never leaves an emulator or driver running.
 - :func:`set_timer_slack` lowers the kernel's timer slack so short ``select`` timeouts wake on time.
+- :class:`StallMeter` finds the loop gaps (host stalls) of a realtime loop; :class:`TickRanges` keeps
+  a set of tick numbers (deadline misses) as runs.
 """
 
 from __future__ import annotations
@@ -15,7 +17,11 @@ import ctypes.util
 import os
 import signal
 import sys
+import time
 import types
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 _PR_SET_PDEATHSIG = 1
 _PR_SET_TIMERSLACK = 29
@@ -94,3 +100,97 @@ def lower_priority(increment: int = SPIN_NICE) -> bool:
 def set_timer_slack(ns: int = 1000) -> bool:
     """Set this process's timer slack (Linux; default 50 us) to ``ns``. True if it worked."""
     return _prctl(_PR_SET_TIMERSLACK, ns)
+
+
+#: at most this many stalls are kept per process (the count and the total go on beyond it)
+MAX_STALLS_KEPT = 10_000
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A loop gap: ``process`` did not run its loop for ``duration_s`` from ``t_mono_s``
+    (``time.monotonic()``, the same in every process of a host)."""
+
+    process: str
+    t_mono_s: float
+    duration_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return {"process": self.process, "t_mono_s": self.t_mono_s, "duration_s": self.duration_s}
+
+
+class StallMeter:
+    """Loop gaps longer than one control period of a realtime loop that waits in ``recv``.
+
+    Call :meth:`before_wait` with the timeout the loop is about to wait for and :meth:`after_wait`
+    with the receive timestamp of the frame it got (None on timeout). The gap of one iteration is its
+    wall time minus the time it meant to be idle (the timeout, or until the frame came): for a
+    busy-polling loop that is the whole iteration; for a sleeping one, its work plus its wake-up delay.
+    ``clock`` is the clock of the receive timestamps.
+    """
+
+    __slots__ = ("period_s", "process", "clock", "stalls", "count", "total_s", "_prev", "_before", "_timeout")
+
+    def __init__(self, period_s: float, process: str, clock: Callable[[], float]) -> None:
+        self.period_s, self.process, self.clock = period_s, process, clock
+        self.stalls: list[Stall] = []
+        self.count = 0
+        self.total_s = 0.0
+        self._prev: float | None = None
+        self._before = 0.0
+        self._timeout = 0.0
+
+    def before_wait(self, timeout_s: float) -> None:
+        """The loop is about to wait up to ``timeout_s`` for a frame."""
+        self._before = self.clock()
+        self._timeout = timeout_s
+
+    def after_wait(self, frame_ts: float | None) -> None:
+        """The wait ended (with a frame received at ``frame_ts``, or None)."""
+        now = self.clock()
+        idle = self._timeout
+        if frame_ts is not None:
+            idle = min(max(frame_ts - self._before, 0.0), idle)
+        prev, self._prev = self._prev, now
+        if prev is None:
+            return
+        span = now - prev
+        gap = span - idle
+        if gap > self.period_s:
+            self.count += 1
+            self.total_s += gap
+            if len(self.stalls) < MAX_STALLS_KEPT:
+                self.stalls.append(Stall(self.process, time.monotonic() - span, gap))
+
+
+class TickRanges:
+    """A growing set of tick numbers, added in increasing order, kept as ``[first, count]`` runs."""
+
+    __slots__ = ("ranges",)
+
+    def __init__(self) -> None:
+        self.ranges: list[list[int]] = []
+
+    def add(self, tick: int) -> None:
+        """Add ``tick`` (not below the last one added)."""
+        r = self.ranges
+        if r and r[-1][0] + r[-1][1] == tick:
+            r[-1][1] += 1
+        elif not r or tick >= r[-1][0] + r[-1][1]:
+            r.append([tick, 1])
+
+    def __deepcopy__(self, memo: dict) -> TickRanges:
+        out = TickRanges()
+        out.ranges = [list(x) for x in self.ranges]
+        return out
+
+
+def count_in(ranges: list[list[int]], lo: int, hi: int) -> int:
+    """How many ticks of ``ranges`` (``[first, count]`` runs) lie in [lo, hi)."""
+    n = 0
+    for first, cnt in ranges:
+        a, b = max(first, lo), min(first + cnt, hi)
+        if b > a:
+            n += b - a
+    return n

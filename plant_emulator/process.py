@@ -2,11 +2,12 @@
 
 realtime: tick n starts at wall time t0 + n*dt: the plant integrates up to it, sends EncoderFeedback n
 (and PlantTruth, heartbeat), then waits for frames. A MotorCommand is applied on arrival: the state is
-integrated up to the arrival instant with the old torque, then the new torque is held (zero-order hold),
-like a real actuator. A tick that starts more than one period late (the host stalled the process) lets the emulation clock
+integrated up to the arrival instant (the frame's receive timestamp) with the old torque, then the new
+torque is held (zero-order hold), like a real actuator; commands received before a tick began are taken
+before that tick's encoder frame is sampled, even when this process was descheduled meanwhile. A tick that starts more than one period late (the host stalled the process) lets the emulation clock
 slip by the stall instead of jumping the physics ahead (counted: overruns, slip_s). Measured:
-latency from sending encoder n to applying its command, and late cycles (ticks whose command was not
-applied before the next tick started).
+latency from sending encoder n to receiving its command, deadline misses (ticks whose command was
+not received before the next tick started, kept tick by tick) and loop stalls.
 
 lockstep: tick n+1 starts only after the command for tick n arrived, and a tick at a setpoint boundary
 (n % m == 0) only after setpoint n/m was seen on the bus, so the driver always has the same inputs as
@@ -21,9 +22,11 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
+from bench.procutil import Stall, StallMeter, TickRanges
 from bench.transport import Bus
 from plant_emulator.core import PlantCore
 from plant_emulator.errors import PlantError
@@ -33,7 +36,13 @@ log = logging.getLogger("plant_emulator")
 
 @dataclass
 class PlantLoopStats:
-    """Timing and counters of one plant loop run (JSON via :meth:`as_dict`)."""
+    """Timing and counters of one plant loop run (JSON via :meth:`as_dict`).
+
+    Deadline accounting (realtime): the command answering tick n is on time when it reached the plant
+    (its receive timestamp) before tick n+1 began; ``missed_ticks`` lists the ticks whose command was
+    not, as ``[first tick, count]`` ranges of absolute tick numbers (tick 0 is the plant's first).
+    ``stalls`` are loop gaps longer than one control period (see :class:`bench.procutil.StallMeter`).
+    """
 
     mode: str
     ticks: int = 0
@@ -45,11 +54,17 @@ class PlantLoopStats:
     commands_applied: int = 0
     command_timeouts: int = 0
     rejected_frames: int = 0
+    bad_frames: int = 0  # commands that failed the E2E check (CRC, length, counter) or did not decode
+    stale_commands: int = 0  # intact commands that arrived after their tick
+    first_measured_tick: int | None = None
     latencies_s: list[float] = field(default_factory=list, repr=False)
+    missed_ticks: TickRanges = field(default_factory=lambda: TickRanges(), repr=False)
+    stalls: list[Stall] = field(default_factory=list, repr=False)
 
-    def as_dict(self) -> dict[str, float | int | str]:
-        """Summary figures: rate, late cycles, latency percentiles (microseconds)."""
-        d: dict[str, float | int | str] = {k: v for k, v in asdict(self).items() if k != "latencies_s"}
+    def as_dict(self) -> dict[str, Any]:
+        """Summary figures: rate, late cycles, latency percentiles (microseconds), misses and stalls."""
+        d: dict[str, Any] = {k: v for k, v in asdict(self).items()
+                             if k not in ("latencies_s", "missed_ticks", "stalls")}
         d["achieved_rate_hz"] = self.ticks / self.elapsed_s if self.elapsed_s > 0 else math.nan
         d["late_cycle_pct"] = 100.0 * self.late_cycles / self.ticks if self.ticks else math.nan
         lat = np.asarray(self.latencies_s) * 1e6
@@ -57,6 +72,8 @@ class PlantLoopStats:
             d["latency_p50_us"] = float(np.percentile(lat, 50))
             d["latency_p99_us"] = float(np.percentile(lat, 99))
             d["latency_max_us"] = float(lat.max())
+        d["missed_ticks"] = self.missed_ticks.ranges
+        d["stalls"] = [s.as_dict() for s in self.stalls]
         return d
 
 
@@ -70,8 +87,11 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                  spin: bool = False) -> PlantLoopStats:
     """Run against the wall clock until ``should_stop()`` (or ``max_ticks``).
 
-    ``spin``: poll instead of sleeping until the next tick or frame (exact tick starts and no
-    wake-up latency for commands; keeps one core busy).
+    ``clock`` must be the clock of the bus's receive timestamps: a command is applied at the instant
+    it was received (its timestamp), not when this process got round to reading it, so a plant
+    descheduled for a moment does not change the emulated physics. ``spin``: poll instead of
+    sleeping until the next tick or frame (exact tick starts and no wake-up latency for commands;
+    keeps one core busy).
     """
     stats = PlantLoopStats("realtime")
     dt = plant.cfg.dt_s
@@ -81,8 +101,47 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     answered = True
     measuring = False  # the figures cover the run proper: from the first setpoint on the bus
     t_measure = 0.0
+    meter = StallMeter(dt, "plant-emulator", clock)
     t0 = clock()
     n = 0
+
+    t_emu0: float | None = None  # loop time at which emulated time 0 began (the first setpoint)
+
+    def emu(t_loop: float) -> float:
+        """Emulated time of a loop instant: 0 (the rig held at its initial state) until the run starts."""
+        return 0.0 if t_emu0 is None else t_loop - t_emu0
+
+    def take(fr: Any, now: float) -> None:
+        """One received frame: a command is applied at its receive instant (clamped to [t_s, now])."""
+        nonlocal measuring, t_measure, answered, t_emu0
+        if fr.arbitration_id != cmd_id:
+            if not measuring and fr.arbitration_id == sp_id:
+                # The run starts: emulated time 0 is the next tick (the judge's t = 0: the first
+                # encoder frame after the first setpoint). Until now the rig was held at its initial
+                # state, as in lockstep and offline runs (else a preloaded spring relaxes under the
+                # disabled driver's zero torque during the setup, and pushes come at the wrong time).
+                measuring, t_measure = True, now
+                stats.first_measured_tick = n
+                t_emu0 = n * dt
+            return
+        t_loop = fr.timestamp_s - t0
+        t_rx = emu(t_loop)
+        hi = emu(now)
+        if not plant.t_s <= t_rx <= hi:
+            t_rx = plant.t_s if t_rx < plant.t_s else hi
+        plant.integrate_to(t_rx)
+        before = plant.commands_applied
+        plant.on_frame(fr.arbitration_id, fr.data, t_rx, t_rx - (now - t_loop) if t_loop < now else t_rx)
+        if plant.commands_applied != before:
+            seq = plant.last_command_seq
+            t_sent = sent_at.pop(seq, None)
+            if measuring:
+                stats.commands_applied += 1
+                if t_sent is not None:
+                    stats.latencies_s.append(max(0.0, min(t_loop, now)) - t_sent)
+            if t_sent is not None and seq == (n - 1) & 0xFFFF:
+                answered = True
+
     while not should_stop() and (max_ticks is None or n < max_ticks):
         now = clock() - t0
         t_tick = n * dt
@@ -100,9 +159,19 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 if measuring:
                     stats.overruns += 1
                     stats.slip_s += slip
+            # What arrived before this tick began belongs to the previous one: take it first, each
+            # command at its receive instant (a frame that came after t_tick waits for the emission).
+            later = []
+            while (fr := bus.recv(0.0)) is not None:
+                if fr.arbitration_id == cmd_id and fr.timestamp_s - t0 > t_tick:
+                    later.append(fr)
+                else:
+                    take(fr, now)
             if not answered and n:
                 late += 1
-            plant.integrate_to(t_tick)
+                if measuring:
+                    stats.missed_ticks.add(n - 1)
+            plant.integrate_to(emu(t_tick))
             plant.tick = n
             out = plant.emit()
             sent_at[n & 0xFFFF] = clock() - t0
@@ -113,34 +182,25 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
             if measuring:
                 stats.ticks += 1
                 stats.late_cycles += late
+            for fr in later:
+                take(fr, clock() - t0)
             # no `continue`: even when every tick is late (a slow host), take what arrived meanwhile
             now, t_tick = clock() - t0, n * dt
-        fr = bus.recv(0.0 if spin else max(0.0, t_tick - now))
-        if fr is None:
-            continue
-        if fr.arbitration_id != cmd_id:
-            if not measuring and fr.arbitration_id == sp_id:
-                measuring, t_measure = True, clock() - t0
-            continue
-        t_rx = clock() - t0
-        plant.integrate_to(t_rx)
-        before = plant.commands_applied
-        plant.on_frame(fr.arbitration_id, fr.data, t_rx, fr.timestamp_s - t0)
-        if plant.commands_applied != before:
-            seq = plant.last_command_seq
-            t_sent = sent_at.pop(seq, None)
-            if measuring:
-                stats.commands_applied += 1
-                if t_sent is not None:
-                    stats.latencies_s.append(t_rx - t_sent)
-            if t_sent is not None and seq == (n - 1) & 0xFFFF:
-                answered = True
+        timeout = 0.0 if spin else max(0.0, t_tick - now)
+        meter.before_wait(timeout)
+        fr = bus.recv(timeout)
+        meter.after_wait(fr.timestamp_s if fr is not None else None)
+        if fr is not None:
+            take(fr, clock() - t0)
         if len(sent_at) > 64:
             for k in list(sent_at)[:-16]:
                 del sent_at[k]
     stats.elapsed_s = clock() - t0 - t_measure if measuring else 0.0
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
+    stats.stale_commands = plant.stale_commands
+    stats.bad_frames = plant.rejected_frames - plant.stale_commands
+    stats.stalls = meter.stalls
     return stats
 
 
@@ -190,4 +250,6 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     stats.elapsed_s = clock() - t0
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
+    stats.stale_commands = plant.stale_commands
+    stats.bad_frames = plant.rejected_frames - plant.stale_commands
     return stats

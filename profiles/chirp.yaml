@@ -36,9 +36,3 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
-# Realtime on the 2-vCPU CI host (3 runs): rms 0.28-0.29, max 1.36-2.25 N m, bandwidth 18.5-20 Hz
-# (latency adds phase lag near 20 Hz).
-realtime_limits:
-  bandwidth_hz: ">= 17"
-  max_error_nm: "<= 3.0"
-  rms_error_nm: "<= 0.45"

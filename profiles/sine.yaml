@@ -32,9 +32,3 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
-# Realtime on the 2-vCPU CI host (9 runs): rms 0.054-0.107, max 0.19-1.53 N m. The max comes from host
-# stalls: a driver descheduled for several ms leaves the plant on its last command (as a real actuator
-# would be), a stalled plant slips its clock while the bench's setpoints keep to the wall clock.
-realtime_limits:
-  rms_error_nm: "<= 0.15"
-  max_error_nm: "<= 2.5"

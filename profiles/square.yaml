@@ -30,7 +30,3 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
-# Realtime on the 2-vCPU CI host (6 runs): rms 0.49-0.68, p95 0.04-0.21 N m (host stalls near an edge).
-realtime_limits:
-  rms_error_nm: "<= 0.85"
-  p95_error_nm: "<= 0.35"

@@ -42,8 +42,3 @@ timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
-# Realtime on the 2-vCPU CI host (bench run step, 3 runs): settling 9-174 ms (a host stall in
-# the transient delays it), overshoot 2.8-5 %, rms 0.56, zero-effort 14-23 %; latency p50 ~75 us,
-# p99 ~370 us; late cycles 19-39 %.
-realtime_limits:
-  settling_time_s: "<= 0.25"

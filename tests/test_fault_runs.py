@@ -180,7 +180,7 @@ def test_bad_setpoints_counted_never_fault(tmp_path, fault):
     before = [p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t < t_f]
     after = max(p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV)
     assert after - (before[-1] if before else 0) >= n_inj
-    assert outcome.report.metrics["rejected_frames"] >= n_inj
+    assert outcome.report.metrics["bad_frames"] >= n_inj
     _check_torque(rec, prof.controller.tau_max)
 
 

@@ -199,7 +199,7 @@ def test_series_ignores_setpoints_the_driver_rejected():
     assert list(_series_of(frs).tau_d_nm) == [1.0, 1.0, 2.0]
 
 
-def test_judge_counts_rejected_frames_in_the_recording(tmp_path):
+def test_judge_counts_bad_frames_in_the_recording(tmp_path):
     prof = load_profile("step", overrides=["duration_s=0.05"])
     src = simulate(prof, tmp_path / "a.mcap").path
     rec = read_recording(src)
@@ -215,4 +215,5 @@ def test_judge_counts_rejected_frames_in_the_recording(tmp_path):
                 w.frame(f.log_time_ns, f.arbitration_id, bytes([f.data[0] ^ 1]) + f.data[1:])
         injected = w.frames_written - len(rec.frames)
     assert injected > 0
-    assert judge_recording(damaged).metrics["rejected_frames"] >= injected
+    m = judge_recording(damaged).metrics
+    assert m["bad_frames"] >= injected and m["stale_commands"] == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 from typing import Annotated
@@ -37,6 +38,7 @@ def drive(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log state changes to stderr")] = False,
     faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the driver's faults on its send path")] = None,
     fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
+    stats_json: Annotated[Path | None, typer.Option(help="write the loop's counters and stalls here at exit")] = None,
 ) -> None:
     """Run the motor driver: RES-CLF QP torque control on encoder frames and setpoints from the bus.
 
@@ -73,6 +75,8 @@ def drive(
                 stats = run_driver(bus, core, lambda: bool(stop), spin=spin)
         finally:
             write_run_log(bus, fault_log)
+    if stats_json is not None:
+        stats_json.write_text(json.dumps(stats.as_dict()))
     if verbose:
         echo_err(f"motor-driver: stopped; {stats.commands} commands, {core.rejected_frames} frames rejected")
 

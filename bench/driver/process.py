@@ -4,6 +4,7 @@ Every received frame goes to the core at once (the control law runs when the enc
 like a driver's CAN interrupt); watchdogs and the heartbeat run every ``poll_period_s``. Times are
 seconds since the loop started on the same clock as the bus's receive timestamps (``time.time``), so
 the core can tell stale frames. On stop the driver disables itself and says so in a last heartbeat.
+Loop gaps longer than a control period are kept as stalls (:class:`bench.procutil.StallMeter`).
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 from bench.driver.core import DriverCore
+from bench.protocol import Verdict
+from bench.procutil import Stall, StallMeter
 from bench.transport import Bus
 
 log = logging.getLogger("bench.driver")
@@ -26,6 +30,18 @@ class DriverLoopStats:
     frames_in: int = 0
     frames_out: int = 0
     commands: int = 0
+    bad_frames: int = 0  # refused: E2E (CRC, length, counter), tick sequence, decoding, invalid values
+    stale_frames: int = 0  # intact frames processed later than their stream's timeout
+    stall_count: int = 0
+    stall_total_s: float = 0.0
+    stalls: list[Stall] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form (``--stats-json``)."""
+        return {"frames_in": self.frames_in, "frames_out": self.frames_out, "commands": self.commands,
+                "bad_frames": self.bad_frames, "stale_frames": self.stale_frames,
+                "stall_count": self.stall_count, "stall_total_s": self.stall_total_s,
+                "stalls": [s.as_dict() for s in self.stalls]}
 
 
 def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
@@ -41,9 +57,13 @@ def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
     next_poll = 0.0
     cmd_id = core.codec.frame_id("MotorCommand", core.node_id)
     send = bus.send
+    meter = StallMeter(1.0 / core.cfg.control_rate_hz, "motor-driver", clock)
     while not should_stop():
         now = clock() - t0
-        fr = bus.recv(0.0 if spin else max(0.0, next_poll - now))
+        timeout = 0.0 if spin else max(0.0, next_poll - now)
+        meter.before_wait(timeout)
+        fr = bus.recv(timeout)
+        meter.after_wait(fr.timestamp_s if fr is not None else None)
         now = clock() - t0
         if fr is not None:
             stats.frames_in += 1
@@ -61,4 +81,7 @@ def run_driver(bus: Bus, core: DriverCore, should_stop: Callable[[], bool], *,
             core.events.clear()
     for fid, data in core.shutdown(clock() - t0):
         send(fid, data)
+    stats.stalls, stats.stall_count, stats.stall_total_s = meter.stalls, meter.count, meter.total_s
+    stats.stale_frames = sum(getattr(r, "counts", {}).get(Verdict.STALE, 0) for r in core.rx.values())
+    stats.bad_frames = core.rejected_frames - stats.stale_frames
     return stats

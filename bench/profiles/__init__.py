@@ -19,6 +19,8 @@ from bench.profiles.loader import (
     profile_dirs,
 )
 from bench.profiles.schema import (
+    BUDGET_METRICS,
+    DEFAULT_REALTIME_BUDGET,
     METRICS,
     Controller,
     ControllerModel,
@@ -52,7 +54,7 @@ from bench.profiles.signals import (
 )
 
 __all__ = [
-    "METRICS", "OVERRIDE_SOURCE", "TAU_D_FRAME_LIMIT_NM",
+    "BUDGET_METRICS", "DEFAULT_REALTIME_BUDGET", "METRICS", "OVERRIDE_SOURCE", "TAU_D_FRAME_LIMIT_NM",
     "Chirp", "Constant", "Controller", "ControllerModel", "Disturbance", "Encoders", "Grab", "Limit",
     "Profile", "Push", "RandomPushes", "Ramp", "Rig", "Segment", "Sequence", "Setpoint", "Signal",
     "Sine", "Square", "Step", "Sum", "Timeouts", "Wobble",

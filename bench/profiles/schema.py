@@ -34,8 +34,13 @@ METRICS: tuple[str, ...] = (
     "fraction_below_0p1_nm",
     "late_cycle_pct",
     "latency_p99_us",
-    "rejected_frames",
+    "bad_frames",
+    "stale_commands",
+    "deadline_miss_pct",
 )
+#: what a realtime or attached run's ``realtime:`` budget may bound (its real-time contract)
+BUDGET_METRICS: tuple[str, ...] = ("deadline_miss_pct", "host_stalls", "host_stall_s", "host_stall_pct",
+                                   "longest_host_stall_s")
 LIMIT_OPS: tuple[str, ...] = ("<=", "<", ">=", ">", "==")
 RIG_KINDS: tuple[str, ...] = ("locked", "weighted_link")
 PUSH_SHAPES: tuple[str, ...] = ("half_sine", "trapezoid")
@@ -239,6 +244,18 @@ class Limit:
         return f"{self.metric} {self.op} {self.value:g}"
 
 
+#: The default real-time contract (see README, "Timing"): at most 5 % of the judged ticks may miss
+#: their deadline (a command applied one tick late is covered by the limits, which hold with up to
+#: 2 ticks of transport delay), and no loop of the rig may stall for more than 2 ms at once (10
+#: control periods: a motor command held that long moves the spring torque by more than the
+#: tightest shipped limit) or for more than 1 % of the judged window in all.
+DEFAULT_REALTIME_BUDGET: tuple[Limit, ...] = (
+    Limit("deadline_miss_pct", "<=", 5.0),
+    Limit("longest_host_stall_s", "<=", 0.002),
+    Limit("host_stall_pct", "<=", 1.0),
+)
+
+
 @dataclass(frozen=True, slots=True)
 class Profile:
     name: str
@@ -255,16 +272,9 @@ class Profile:
     source: str = field(default="<string>", compare=False)
     #: fault injection (``bench.faults`` dataclasses), validated against the DBC; () when absent
     faults: tuple[Any, ...] = ()
-    #: limits that replace ``limits`` metric by metric for runs over a real bus in real time
-    #: (realtime and attached): they add the host's and the transport's latency and jitter
-    realtime_limits: tuple[Limit, ...] = ()
-
-    def limits_for(self, mode: str) -> tuple[Limit, ...]:
-        """The limits that judge a run in ``mode`` (offline, lockstep, realtime, attached, batch)."""
-        if mode not in ("realtime", "attached") or not self.realtime_limits:
-            return self.limits
-        replaced = {lim.metric for lim in self.realtime_limits}
-        return tuple(lim for lim in self.limits if lim.metric not in replaced) + self.realtime_limits
+    #: the real-time contract of a realtime or attached run (profile section ``realtime:``): a run
+    #: that breaks it in the judged window is INVALID, not PASS or FAIL (``DEFAULT_REALTIME_BUDGET``)
+    realtime_budget: tuple[Limit, ...] = DEFAULT_REALTIME_BUDGET
 
     @property
     def setpoint_decimation(self) -> int:
@@ -292,7 +302,7 @@ TOP_KEYS = (
     "truth_decimation",
     "telemetry_decimation",
     "limits",
-    "realtime_limits",
+    "realtime",
     "faults",
 )
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
@@ -500,12 +510,13 @@ def _tn(v: Any) -> str:
     return type_name(v)
 
 
-def _parse_limits(ctx: Ctx, data: Any, key: str = "limits") -> tuple[Limit, ...]:
+def _parse_limits(ctx: Ctx, data: Any, key: str = "limits",
+                  metrics: tuple[str, ...] = METRICS) -> tuple[Limit, ...]:
     if data is None:
         return ()
-    o = ctx.obj(key, data, METRICS)
+    o = ctx.obj(key, data, metrics)
     out: list[Limit] = []
-    for metric in METRICS:
+    for metric in metrics:
         if metric not in o.data:
             continue
         p, v = o.at(metric), o.data[metric]
@@ -576,10 +587,18 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         truth_decimation=top.integer("truth_decimation", 5, ge=1, le=100000),
         telemetry_decimation=top.integer("telemetry_decimation", 5, ge=1, le=100000),
         limits=_parse_limits(ctx, top.raw("limits", None)),
-        realtime_limits=_parse_limits(ctx, top.raw("realtime_limits", None), "realtime_limits"),
+        realtime_budget=_parse_budget(ctx, top.raw("realtime", None)),
         source=ctx.source,
         faults=_parse_faults(ctx, top.raw("faults", None)),
     )
+
+
+def _parse_budget(ctx: Ctx, data: Any) -> tuple[Limit, ...]:
+    """The ``realtime:`` section: bounds on the run's real-time figures, each replacing the default
+    bound on the same metric (the defaults on the other metrics stay)."""
+    given = _parse_limits(ctx, data, "realtime", BUDGET_METRICS)
+    named = {lim.metric for lim in given}
+    return tuple(lim for lim in DEFAULT_REALTIME_BUDGET if lim.metric not in named) + given
 
 
 def _parse_faults(ctx: Ctx, data: Any) -> tuple[Any, ...]:
@@ -626,11 +645,11 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
         "telemetry_decimation": p.telemetry_decimation,
         "limits": {m: (v[0] if len(v) == 1 else v) for m, v in limits.items()},
     }
-    if p.realtime_limits:
+    if p.realtime_budget != DEFAULT_REALTIME_BUDGET:
         rt: dict[str, list[str]] = {}
-        for lim in p.realtime_limits:
+        for lim in p.realtime_budget:
             rt.setdefault(lim.metric, []).append(f"{lim.op} {lim.value!r}")
-        out["realtime_limits"] = {m: (v[0] if len(v) == 1 else v) for m, v in rt.items()}
+        out["realtime"] = {m: (v[0] if len(v) == 1 else v) for m, v in rt.items()}
     if p.faults:  # only when present, so profiles without faults dump exactly as before
         out["faults"] = [f.as_mapping() for f in p.faults]
     return out

@@ -24,6 +24,16 @@ from bench.report.series import RunSeries, extract_series
 PROFILE_ATTACHMENT = "profile.yaml"
 DBC_ATTACHMENT = "sea_bench.dbc"
 TIMING_EVENT = "timing"
+#: realtime runs (see bench/runner/run.py): a loop gap of a node (``process``, ``t_run_s`` from the
+#: profile's start, ``duration_s``); the plant's missed ticks (``ranges`` of [first tick, count]);
+#: how many setpoints were sent before the profile's own (``skip_setpoints``); a run that broke its
+#: real-time contract in a way that ended it (``reason``)
+STALL_EVENT = "host_stall"
+MISSES_EVENT = "deadline_misses"
+PROFILE_START_EVENT = "profile_start"
+INVALID_EVENT = "run_invalid"
+#: runs whose verdict needs the rig to have kept real time; offline and lockstep never do
+REALTIME_MODES = ("realtime", "attached")
 #: Implicit on every run: a recording that misses part of the profile (cut off, aborted) cannot pass.
 #: (A realtime run may skip a few ticks when the host stalls the plant: that is measured, not a cut.)
 COVERAGE_LIMIT = Limit("coverage", ">=", 0.95)
@@ -45,24 +55,43 @@ class Report:
     profile: str
     metrics: dict[str, Any]
     results: tuple[LimitResult, ...]
+    #: the run's real-time contract (realtime and attached runs), see :func:`realtime_verdict`
+    budget: tuple[LimitResult, ...] = ()
+    invalid_reason: str | None = None
 
     @property
     def passed(self) -> bool:
         """True when every limit holds (a run without limits passes)."""
         return all(r.passed for r in self.results)
 
+    @property
+    def valid(self) -> bool:
+        """False when the rig broke its real-time contract: the limits say nothing then."""
+        return self.invalid_reason is None
+
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``FAIL`` or ``INVALID`` (a realtime run that did not keep real time)."""
+        if not self.valid:
+            return "INVALID"
+        return "PASS" if self.passed else "FAIL"
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (``bench sim --json`` / ``bench report --json``)."""
         return {
             "profile": self.profile,
+            "verdict": self.verdict,
             "passed": self.passed,
+            "invalid_reason": self.invalid_reason,
             "metrics": {k: _jsonable(v) for k, v in self.metrics.items()},
-            "limits": [
-                {"metric": r.limit.metric, "op": r.limit.op, "limit": r.limit.value,
-                 "value": _jsonable(r.value), "passed": r.passed}
-                for r in self.results
-            ],
+            "limits": [_limit_dict(r) for r in self.results],
+            "realtime_budget": [_limit_dict(r) for r in self.budget],
         }
+
+
+def _limit_dict(r: LimitResult) -> dict[str, Any]:
+    return {"metric": r.limit.metric, "op": r.limit.op, "limit": r.limit.value,
+            "value": _jsonable(r.value), "passed": r.passed}
 
 
 def _jsonable(v: Any) -> Any:
@@ -132,16 +161,119 @@ def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             metrics.update({k: v for k, v in ev.items() if k != "kind"})
-    # frames refused by the nodes (their last heartbeats) and corrupt frames seen on the bus
-    node_rejected = sum((series.rejected_by_node or {}).values())
-    metrics["rejected_frames"] = max(node_rejected, series.bad_frames)
-    metrics["bad_frames_on_bus"] = series.bad_frames
+    metrics.update(frame_counts(series, metrics))
     metrics["mode"] = rec.run.get("mode", "unknown")
     # the share of the profile's duration the recording covers (a cut-off or aborted run falls short)
     metrics["coverage"] = min(1.0, len(series.t_s) / profile.n_ticks) if profile.n_ticks else 0.0
     if png is not None:
         plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
-    return judge_metrics(metrics, profile.limits_for(metrics["mode"]) + (COVERAGE_LIMIT,), profile.name)
+    report = judge_metrics(metrics, profile.limits + (COVERAGE_LIMIT,), profile.name)
+    if metrics["mode"] not in REALTIME_MODES:
+        return report
+    metrics.update(realtime_figures(rec, series, profile))
+    budget, reason = realtime_verdict(metrics, profile, rec.events)
+    return Report(report.profile, metrics, report.results, budget, reason)
+
+
+def frame_counts(series: RunSeries, timing: dict[str, Any]) -> dict[str, Any]:
+    """``bad_frames``: frames refused as corrupt (E2E, length, sequence, decoding, values) by a node or
+    seen corrupt on the bus: 0 in a clean run. ``stale_commands``: intact motor commands that came
+    after their tick (a realtime run's late answers). The children's own split (in the timing event)
+    is used when the run has one; otherwise the nodes' last heartbeats (RejectedFrames, both kinds)."""
+    node_rejected = sum((series.rejected_by_node or {}).values())
+    stale = timing.get("stale_commands")
+    if "driver_bad_frames" in timing and "plant_bad_frames" in timing:
+        node_bad = int(timing["plant_bad_frames"]) + int(timing["driver_bad_frames"])
+    else:
+        node_bad = node_rejected - int(stale or 0)
+    return {"bad_frames": max(node_bad, series.bad_frames), "bad_frames_on_bus": series.bad_frames,
+            "stale_commands": int(stale or 0)}
+
+
+def realtime_figures(rec: Recording, series: RunSeries, profile: Profile) -> dict[str, Any]:
+    """The run's real-time figures over its judged window, from the recording's events.
+
+    ``deadline_miss_pct``: share of the judged ticks whose command the plant had not received when
+    the next tick began (the plant's own accounting; without it, as heard on the bus: the command
+    recorded after the next tick's encoder frame). ``host_stalls`` / ``host_stall_s`` /
+    ``host_stall_pct`` / ``longest_host_stall_s``: loop gaps of the rig's processes longer than one
+    period, from the profile's start to the end of the stream (count and time summed over the
+    processes; the share is that of the most stalled process).
+    """
+    n = int(len(series.t_s))
+    out: dict[str, Any] = {}
+    ranges = None
+    window_s = math.nan
+    stalls = []
+    for _t, ev in rec.events:
+        kind = ev.get("kind")
+        if kind == MISSES_EVENT:
+            ranges = ev.get("ranges") or []
+        elif kind == STALL_EVENT:
+            stalls.append(ev)
+        elif kind == TIMING_EVENT and ev.get("stream_s") is not None:
+            window_s = float(ev["stream_s"])
+    if ranges is not None and n:
+        lo = series.tick0
+        missed = sum(max(0, min(a + c, lo + n) - max(a, lo)) for a, c in ranges)
+        out["deadline_miss_pct"] = 100.0 * missed / n
+        out["deadline_source"] = "plant"
+    elif n > 1:
+        out["deadline_miss_pct"] = 100.0 * series.order_misses / (n - 1)
+        out["deadline_source"] = "bus"
+    if not math.isfinite(window_s):
+        window_s = profile.duration_s
+    judged = [ev for ev in stalls if float(ev["t_run_s"]) + float(ev["duration_s"]) > 0.0
+              and float(ev["t_run_s"]) < window_s]
+    total = sum(float(ev["duration_s"]) for ev in judged)
+    per_process: dict[str, float] = {}
+    for ev in judged:
+        per_process[str(ev.get("process"))] = per_process.get(str(ev.get("process")), 0.0) + float(ev["duration_s"])
+    out["host_stalls"] = len(judged)
+    out["host_stall_s"] = total
+    # the share of the window the most stalled process lost
+    out["host_stall_pct"] = (100.0 * max(per_process.values(), default=0.0) / window_s if window_s > 0
+                             else math.nan)
+    worst = max(judged, key=lambda ev: float(ev["duration_s"]), default=None)
+    out["longest_host_stall_s"] = float(worst["duration_s"]) if worst is not None else 0.0
+    if worst is not None:
+        out["worst_host_stall"] = {"process": worst.get("process"), "t_run_s": float(worst["t_run_s"]),
+                                   "duration_s": float(worst["duration_s"])}
+    return out
+
+
+def describe_stall(stall: dict[str, Any] | None) -> str:
+    """``motor-driver stalled 4.2 ms at t = 1.234 s`` (or that there was none)."""
+    if not stall:
+        return "no host stall"
+    return (f"{stall.get('process', '?')} stalled {1e3 * float(stall['duration_s']):.1f} ms at "
+            f"t = {float(stall['t_run_s']):.3f} s")
+
+
+def realtime_verdict(metrics: dict[str, Any], profile: Profile,
+                     events: list[tuple[int, dict[str, Any]]] = ()) -> tuple[tuple[LimitResult, ...], str | None]:
+    """The profile's real-time budget applied to a realtime run's figures, and why the run is INVALID
+    (None: it kept real time). A figure the run could not measure (an attached rig's stalls) is not
+    judged; a ``run_invalid`` event (a watchdog that tripped because the rig stalled) is final."""
+    results = []
+    for lim in profile.realtime_budget:
+        val = metrics.get(lim.metric)
+        if val is None:
+            continue
+        results.append(LimitResult(lim, float(val), lim.check(val)))
+    worst = describe_stall(metrics.get("worst_host_stall"))
+    for _t, ev in events:
+        if ev.get("kind") == INVALID_EVENT:
+            return tuple(results), str(ev.get("reason", "the rig broke its real-time contract"))
+    broken = [r for r in results if not r.passed]
+    if not broken:
+        return tuple(results), None
+    what = "; ".join(f"{r.limit.metric} {_fmt(r.value)} (budget {r.limit.op} {r.limit.value:g})" for r in broken)
+    return tuple(results), f"real-time contract broken: {what}; worst: {worst}"
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}"
 
 
 def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,

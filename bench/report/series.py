@@ -41,6 +41,10 @@ class RunSeries:
     source: str  # "encoders" or "telemetry"
     bad_frames: int = 0  # protected frames on the bus that failed their E2E check
     rejected_by_node: dict[int, int] | None = None  # last heartbeat RejectedFrames of each node
+    tick0: int = 0  # the plant's tick number of the first sample (t = 0)
+    #: samples whose previous tick's command the recorder had not heard before this tick's encoder
+    #: frame (the deadline as seen from the bus; used when the plant's own accounting is missing)
+    order_misses: int = 0
 
 
 def _unwrap16(prev: int | None, seq: int) -> int:
@@ -70,6 +74,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     enc_ticks: list[int] = []
     enc_tau_d: list[float] = []
     enc_tau_s: list[float] = []
+    enc_prev_seen: list[bool] = []
     cmd: dict[int, tuple[float, bool, bool]] = {}
     truth: list[tuple[float, float, float, float]] = []
     tele: list[tuple[float, float, float]] = []
@@ -114,6 +119,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
                     cmd[tick] = value
             if not have_setpoint:
                 continue
+            enc_prev_seen.append((tick - 1) in cmd)
             enc_ticks.append(tick)
             enc_tau_d.append(tau_d)
             th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
@@ -171,6 +177,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     te = np.asarray(tele, dtype=float).reshape(-1, 4)
     t_first = enc_ticks[0] * dt if enc_ticks else 0.0
     keep = t_s < duration_s - 0.5 * dt
+    prev_seen = np.asarray(enc_prev_seen, dtype=bool)[keep] if ticks.size else np.zeros(0, bool)
     t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
     tr = tr[tr[:, 0] - t_first < duration_s - 0.5 * dt]
     te = te[te[:, 0] - t_first < duration_s - 0.5 * dt]
@@ -192,4 +199,6 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
         bad_frames=bad_frames,
         rejected_by_node=rejected_by_node,
         source=source,
+        tick0=int(enc_ticks[0]) if enc_ticks else 0,
+        order_misses=int(np.sum(~prev_seen[1:])) if prev_seen.size > 1 else 0,
     )

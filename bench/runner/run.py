@@ -46,7 +46,8 @@ from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.report.judge import TIMING_EVENT, Report, judge_and_close
-from bench.procutil import NoGC
+from bench.procutil import NoGC, Stall
+from bench.runner import rigtime
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
@@ -101,6 +102,15 @@ class RunOutcome:
     timing: dict[str, Any] = field(default_factory=dict)
     aborted: str | None = None
 
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``FAIL``, ``INVALID`` (the rig did not keep real time) or ``ABORTED``."""
+        if self.report is not None and not self.report.valid:
+            return "INVALID"
+        if self.aborted:
+            return "ABORTED"
+        return self.report.verdict if self.report is not None else "ABORTED"
+
 
 class _Session:
     """The bench node of one run: sends, records every frame it hears, watches heartbeats."""
@@ -131,6 +141,10 @@ class _Session:
         self.silence_s = HEARTBEAT_SILENCE_S
         self._next_flush = 0.0
         self.flush_period_s: float | None = None
+        self.t_profile_mono: float | None = None  # time.monotonic() of the profile's setpoint 0
+        self.t_stream_end_mono: float | None = None
+        self.bench_stalls: list[Stall] = []  # setpoints sent more than a setpoint period late
+        self.driver_fault: tuple[float, str] | None = None  # (time.monotonic(), code) first FAULT heard
 
     def send(self, frame: tuple[int, bytes]) -> None:
         """Record what is queued, then send and record the frame: the recording's order is the
@@ -207,6 +221,8 @@ class _Session:
                     return
                 self._last_hb[node] = time.monotonic()
                 key = (hb.state, hb.fault_code)
+                if node == self.node_id and hb.state == "FAULT" and self.driver_fault is None:
+                    self.driver_fault = (time.monotonic(), hb.fault_code)
                 if self._node_state.get(node) != key:
                     self._node_state[node] = key
                     kind = ("driver_state" if node == self.node_id else
@@ -266,12 +282,15 @@ def flush_recording(writer: RunWriter) -> None:
 
 
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
-                fault_files: dict[str, tuple[Path, Path]] | None = None) -> tuple[list[str], list[str]]:
+                fault_files: dict[str, tuple[Path, Path]] | None = None,
+                driver_stats_path: Path | None = None) -> tuple[list[str], list[str]]:
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
     driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
+    if driver_stats_path is not None:
+        driver += ["--stats-json", str(driver_stats_path)]
     for node, args in (("plant", plant), ("driver", driver)):
         if fault_files and node in fault_files:
             ff, log = fault_files[node]
@@ -298,6 +317,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     profile_path = workdir / "profile.yaml"
     profile_path.write_text(yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
     stats_path = workdir / "plant_stats.json"
+    driver_stats_path = workdir / "driver_stats.json"
     children = Children(workdir)
     writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=True,
                        capture=True)
@@ -316,7 +336,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             s.flush_period_s = FLUSH_PERIOD_S
         if not opts.attach:
             fault_files = faultwire.fault_files(profile, workdir, codec)
-            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
+            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
+                                                  driver_stats_path)
             children.start("motor-driver", driver_args)
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
@@ -358,11 +379,17 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             bus.close()
     merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
+    rig = rigtime.collect(stats_path, driver_stats_path, s, writer) if opts.mode == "realtime" else None
     shutil.rmtree(workdir, ignore_errors=True)  # child stderr was quoted in any abort message
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
+    if rig is not None:
+        timing.update(rig.timing)
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
+        invalid = rigtime.stall_behind_abort(aborted, s, rig, profile) if rig is not None else None
+        if invalid is not None:
+            writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
     writer.event(t_run[1], TIMING_EVENT, **timing)
     report = judge_and_close(writer, meta, attachments, png=opts.png)
     return RunOutcome(Path(opts.output), report, timing, aborted)
@@ -417,8 +444,8 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     period = bf.setpoint_period_ticks * bf.dt_s
     n_sp = int(math.ceil(profile.n_ticks / bf.setpoint_period_ticks))
     s.send(bf.setpoint(0))
+    t0 = s.t_profile_mono = time.monotonic()
     s.send(bf.control("ENABLE"))
-    t0 = time.monotonic()
     cpu0 = time.process_time()
     k = 1
     enabled_seen = False
@@ -426,6 +453,8 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
         now = time.monotonic()
         due = t0 + k * period
         if now >= due:
+            if now - due > period:  # the bench itself did not keep its setpoint period
+                s.bench_stalls.append(Stall("bench", due, now - due))
             s.send(bf.setpoint(k))
             k += 1
             if progress is not None and k % 20 == 0:
@@ -453,6 +482,7 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
         if time.monotonic() >= end:
             s.send(bf.setpoint(n_sp - 1))
         s.drain()
+    s.t_stream_end_mono = time.monotonic()
     s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
@@ -508,7 +538,8 @@ def _timing(stats_path: Path, writer: RunWriter, t_run: list[int]) -> dict[str, 
     out: dict[str, Any] = {}
     try:
         plant = json.loads(stats_path.read_text())
-        out.update({k: v for k, v in plant.items() if isinstance(v, (int, float)) and k != "mode"})
+        skip = ("mode", "rejected_frames", "bad_frames", "stale_commands", "first_measured_tick")
+        out.update({k: v for k, v in plant.items() if isinstance(v, (int, float)) and k not in skip})
     except (OSError, ValueError):
         pass
     out.update(traffic_figures(writer.kept_frames or [], t_run[0], t_run[1]))

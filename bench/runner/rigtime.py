@@ -1,0 +1,111 @@
+"""Whether the rig of a realtime run kept real time: its nodes' stalls and the plant's missed ticks.
+
+After a realtime run the plant emulator's and the motor driver's stats files (``--stats-json``) and
+the bench's own late setpoints are turned into recording events (see :mod:`bench.report.judge`):
+one ``host_stall`` per loop gap longer than a period (``process``, ``t_run_s`` from the profile's
+setpoint 0, ``duration_s``), one ``deadline_misses`` with the plant's missed ticks, and figures for
+the ``timing`` event. A run ended by a driver watchdog (ENCODER_TIMEOUT, SETPOINT_TIMEOUT) that a
+stall of the rig explains is marked ``run_invalid``: the rig stalled, the driver did its job.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bench.procutil import Stall
+from bench.profiles import Profile
+from bench.recording.writer import RunWriter
+from bench.report.judge import INVALID_EVENT, MISSES_EVENT, STALL_EVENT, describe_stall
+
+__all__ = ["INVALID_EVENT", "RigTime", "collect", "stall_behind_abort"]
+
+#: driver faults a stall of the rig can cause (a watchdog), with the profile timeout behind each
+WATCHDOG_FAULTS = {"ENCODER_TIMEOUT": "encoder_s", "SETPOINT_TIMEOUT": "setpoint_s"}
+#: a stall explains a watchdog trip when it lasted at least this share of the watchdog's timeout
+EXPLAINS_SHARE = 0.5
+
+
+@dataclass
+class RigTime:
+    """What the children and the bench measured of the run's timing."""
+
+    stalls: list[Stall] = field(default_factory=list)
+    timing: dict[str, Any] = field(default_factory=dict)
+    t_profile_mono: float | None = None
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _stalls(stats: dict[str, Any], default_process: str) -> list[Stall]:
+    out = []
+    for d in stats.get("stalls") or ():
+        try:
+            out.append(Stall(str(d.get("process", default_process)), float(d["t_mono_s"]), float(d["duration_s"])))
+        except (KeyError, TypeError, ValueError, AttributeError):
+            continue
+    return out
+
+
+def collect(plant_stats: Path, driver_stats: Path, session: Any, writer: RunWriter) -> RigTime:
+    """Read the children's stats, record stalls and missed ticks as events; the figures for ``timing``."""
+    plant, driver = _read(plant_stats), _read(driver_stats)
+    rig = RigTime()
+    stalls = _stalls(plant, "plant-emulator") + _stalls(driver, "motor-driver")
+    if session is not None:
+        stalls += session.bench_stalls
+        rig.t_profile_mono = session.t_profile_mono
+    stalls.sort(key=lambda st: st.t_mono_s)
+    rig.stalls = stalls
+    t0 = rig.t_profile_mono
+    # wall-clock log times for the events: monotonic and wall clock differ by a constant here
+    offset_ns = time.time_ns() - time.monotonic_ns()
+    if t0 is not None:
+        for st in stalls:
+            writer.event(int(st.t_mono_s * 1e9) + offset_ns, STALL_EVENT, process=st.process,
+                         t_run_s=round(st.t_mono_s - t0, 6), duration_s=round(st.duration_s, 6))
+        end = getattr(session, "t_stream_end_mono", None)
+        if end is not None:
+            rig.timing["stream_s"] = end - t0
+    if "missed_ticks" in plant:
+        writer.event(time.time_ns(), MISSES_EVENT, ranges=plant["missed_ticks"],
+                     first_measured_tick=plant.get("first_measured_tick"))
+    t = rig.timing
+    for key, val in (("plant_bad_frames", plant.get("bad_frames")), ("stale_commands", plant.get("stale_commands")),
+                     ("driver_bad_frames", driver.get("bad_frames")),
+                     ("driver_stale_frames", driver.get("stale_frames"))):
+        if isinstance(val, (int, float)):
+            t[key] = val
+    return rig
+
+
+def stall_behind_abort(aborted: str, session: Any, rig: RigTime, profile: Profile) -> str | None:
+    """Why a run that ended with a driver watchdog fault is INVALID rather than a driver fault: the
+    stall of the rig that tripped it (None when no stall explains it, or the profile injects faults)."""
+    if profile.faults or session is None or session.driver_fault is None:
+        return None
+    t_fault, code = session.driver_fault
+    key = WATCHDOG_FAULTS.get(code)
+    if key is None or code not in aborted:
+        return None
+    timeout = float(getattr(profile.timeouts, key))
+    # the fault is heard by the bench up to a heartbeat period (20 ms) after the watchdog tripped
+    window = (t_fault - timeout - 0.1, t_fault)
+    cands = [st for st in rig.stalls if st.duration_s >= EXPLAINS_SHARE * timeout
+             and st.t_mono_s <= window[1] and st.t_mono_s + st.duration_s >= window[0]]
+    if not cands:
+        return None
+    worst = max(cands, key=lambda st: st.duration_s)
+    t0 = rig.t_profile_mono if rig.t_profile_mono is not None else worst.t_mono_s
+    desc = describe_stall({"process": worst.process, "duration_s": worst.duration_s, "t_run_s": worst.t_mono_s - t0})
+    return (f"the rig stalled: {desc}, which tripped the driver's {code} watchdog ({1e3 * timeout:g} ms); "
+            f"not a driver fault")
