@@ -139,7 +139,8 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 stats.commands_applied += 1
                 if t_sent is not None:
                     stats.latencies_s.append(max(0.0, min(t_loop, now)) - t_sent)
-            if t_sent is not None and seq == (n - 1) & 0xFFFF:
+            # on time: it reached the plant before the next tick began (however late it was read)
+            if t_sent is not None and seq == (n - 1) & 0xFFFF and t_loop <= n * dt:
                 answered = True
 
     while not should_stop() and (max_ticks is None or n < max_ticks):
