@@ -1,94 +1,225 @@
-"""Timing of bus runs (prints figures; not a test).
+"""Timing of realtime bus runs (prints figures; not a test).
 
-Realtime runs of the locked-output profiles on the host-local bus (or any bus given with -i/-c):
-achieved control rate, late cycles, latency from encoder frame sent to its command applied (p50, p99,
-max), frames rejected, the bus load the traffic would put on classic CAN 1 Mbit/s and CAN FD 1/5 Mbit/s,
-and whether the profile's limits passed; then lockstep ticks per second.
+Default: side by side in one run, on the host-local bus (or -i/-c):
+  1. the host's stall floor: how much a pinned busy loop with nothing of ours running is descheduled;
+  2. the reference minimal two-process 5 kHz loop (a yardstick, not a product path): a plant that
+     sends an 8-byte frame per tick and a driver that answers it, both blocking in ``recv`` with a
+     timeout, nothing else: how many ticks miss their deadline (answer not received before the next
+     tick began) and the latency;
+  3. ``--runs`` (default 5) realtime ``bench run`` of step and of sine (``--duration`` 3 s each):
+     median deadline_miss_pct, latency p50/p99, verdicts;
+  4. lockstep ticks per second.
 
-    python benchmarks/bench_realtime.py [--profiles step,sine,chirp,square] [--repeat 1] [-i IF -c CH]
+    python benchmarks/bench_realtime.py [--runs 5] [--duration 3] [-i IF -c CH]
+    python benchmarks/bench_realtime.py --discrimination [--n 10]   # PASS/FAIL/INVALID per profile
+    python benchmarks/bench_realtime.py --soak 600                   # RSS, misses per minute, stalls
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
+import statistics
 import tempfile
+import threading
+import time
 from pathlib import Path
 
-from bench.profiles import load_profile
+from bench.profiles import list_profiles, load_profile
+from bench.recording import read_recording
+from bench.report.judge import MISSES_EVENT, STALL_EVENT
 from bench.runner.run import RunOptions, run_on_bus
-from bench.transport import resolve_bus_config
+from bench.transport import open_bus, resolve_bus_config
 
-COLS = ("achieved_rate_hz", "late_cycle_pct", "latency_p50_us", "latency_p99_us", "latency_max_us",
-        "overruns", "slip_s", "rejected_frames", "frames_per_s", "bus_load_classic_1m_pct",
-        "bus_load_fd_1m_5m_pct", "bench_cpu_pct")
+SHIPPED = ("step", "sine", "chirp", "square", "weighted_sine", "hold_push")
 
 
-def host_stalls(seconds: float = 2.0) -> str:
-    """How often this host deschedules a busy loop pinned to each CPU (nothing else of ours running)."""
-    import multiprocessing as mp
+def _probe(cpu: int, seconds: float, q) -> None:
+    import gc
 
-    def probe(cpu: int, q) -> None:
-        import gc
-        import os
-        import time
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    gc.disable()
+    last = t = time.perf_counter()
+    end, gaps = t + seconds, []
+    while last < end:
+        now = time.perf_counter()
+        if now - last > 20e-6:
+            gaps.append(now - last)
+        last = now
+    q.put((cpu, 100.0 * sum(gaps) / seconds, sum(g > 200e-6 for g in gaps) / seconds, max(gaps, default=0.0)))
 
-        if hasattr(os, "sched_setaffinity"):
-            os.sched_setaffinity(0, {cpu})
-        gc.disable()
-        last = t = time.perf_counter()
-        end, gaps = t + seconds, []
-        while last < end:
-            now = time.perf_counter()
-            if now - last > 100e-6:
-                gaps.append(now - last)
-            last = now
-        q.put((cpu, len(gaps), sum(g > 1e-3 for g in gaps), max(gaps, default=0.0)))
 
+def host_floor(seconds: float = 5.0) -> list[tuple[int, float, float, float]]:
+    """Per CPU: % of the time a pinned busy loop lost to gaps > 20 us, gaps > 200 us per s, longest (s)."""
     q = mp.Queue()
-    procs = [mp.Process(target=probe, args=(c, q)) for c in range(os.cpu_count() or 1)]
+    procs = [mp.Process(target=_probe, args=(c, seconds, q)) for c in range(os.cpu_count() or 1)]
     for p in procs:
         p.start()
-    rows = [q.get() for _ in procs]
+    rows = sorted(q.get() for _ in procs)
     for p in procs:
         p.join()
-    return "\n".join(f"cpu {c}: {n} gaps > 100 us, {n1} > 1 ms, longest {mx * 1e3:.2f} ms in {seconds:g} s"
-                     for c, n, n1, mx in sorted(rows))
+    return rows
 
 
-def _fmt(v) -> str:
-    return f"{v:.4g}" if isinstance(v, float) else str(v)
+def _ref_driver(cfg, stop) -> None:
+    with open_bus(cfg) as bus:
+        while not stop.is_set():
+            fr = bus.recv(0.01)
+            if fr is not None and fr.arbitration_id == 0x100:
+                bus.send(0x101, fr.data)
+
+
+def _ref_plant(cfg, seconds: float, rate_hz: float, q) -> None:
+    dt = 1.0 / rate_hz
+    with open_bus(cfg) as bus:
+        time.sleep(0.5)  # let the driver join the group
+        t0 = time.monotonic()
+        n_ticks = int(seconds * rate_hz)
+        sent: dict[int, float] = {}
+        answered_by: dict[int, float] = {}
+        lat = []
+        for n in range(n_ticks):
+            t_tick = t0 + n * dt
+            while True:  # wait for the tick, taking answers meanwhile
+                left = t_tick - time.monotonic()
+                if left <= 0:
+                    break
+                fr = bus.recv(left)
+                if fr is not None and fr.arbitration_id == 0x101:
+                    seq = int.from_bytes(fr.data[:4], "little")
+                    now = time.monotonic()
+                    answered_by[seq] = now
+                    if seq in sent:
+                        lat.append(now - sent[seq])
+            sent[n] = time.monotonic()
+            bus.send(0x100, n.to_bytes(4, "little") + bytes(4))
+        misses = sum(1 for n in range(n_ticks - 1) if answered_by.get(n, 1e18) > t0 + (n + 1) * dt)
+        q.put((100.0 * misses / (n_ticks - 1), lat))
+
+
+def reference_loop(seconds: float = 3.0, rate_hz: float = 5000.0, interface=None, channel=None):
+    """The minimal two-process loop on the same kind of bus: (deadline miss %, p50 us, p99 us)."""
+    cfg = resolve_bus_config(interface, channel)
+    stop = mp.Event()
+    q = mp.Queue()
+    drv = mp.Process(target=_ref_driver, args=(cfg, stop))
+    plant = mp.Process(target=_ref_plant, args=(cfg, seconds, rate_hz, q))
+    drv.start()
+    plant.start()
+    miss, lat = q.get()
+    plant.join()
+    stop.set()
+    drv.join()
+    lat = sorted(lat)
+    pct = (lambda p: 1e6 * lat[min(len(lat) - 1, int(p * len(lat)))]) if lat else (lambda p: float("nan"))
+    return miss, pct(0.5), pct(0.99)
+
+
+def _run(name: str, overrides, out: Path, interface, channel, mode="realtime"):
+    prof = load_profile(name, overrides)
+    return run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode))
+
+
+def side_by_side(args, tmp: Path) -> None:
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} host {os.uname().nodename} {os.cpu_count()} CPUs, "
+          f"loadavg {open('/proc/loadavg').read().split()[:3]}")
+    for cpu, lost, g200, mx in host_floor():
+        print(f"floor cpu{cpu}: pinned busy loop descheduled {lost:.2f} % of the time, "
+              f"{g200:.1f} gaps > 200 us per s, longest {mx * 1e3:.2f} ms")
+    miss, p50, p99 = reference_loop(args.duration, interface=args.interface, channel=args.channel)
+    print(f"reference two-process loop: deadline_miss_pct {miss:.2f}, latency p50 {p50:.0f} us, p99 {p99:.0f} us")
+    for name in ("step", "sine"):
+        rows = []
+        for i in range(args.runs):
+            o = _run(name, [f"duration_s={args.duration}"], tmp / f"{name}-{i}.mcap", args.interface, args.channel)
+            m = o.report.metrics if o.report else {}
+            rows.append((m.get("deadline_miss_pct", float("nan")), m.get("latency_p50_us"), m.get("latency_p99_us"),
+                         m.get("host_stalls"), o.verdict))
+        med = statistics.median(r[0] for r in rows)
+        print(f"bench run {name} x{args.runs} ({args.duration:g} s): median deadline_miss_pct {med:.2f}; "
+              + "; ".join(f"{r[0]:.2f} % p50 {r[1] or float('nan'):.0f} p99 {r[2] or float('nan'):.0f} us "
+                          f"stalls {r[3]} {r[4]}" for r in rows))
+    o = _run("sine", [], tmp / "lockstep.mcap", args.interface, args.channel, mode="lockstep")
+    print(f"lockstep sine: {o.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s")
+    print(f"# loadavg after {open('/proc/loadavg').read().split()[:3]}")
+
+
+def discrimination(args, tmp: Path) -> None:
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} loadavg {open('/proc/loadavg').read().split()[:3]}; "
+          f"{args.n} realtime runs each")
+    print(f"{'profile':14s} {'controller':12s} PASS FAIL INVALID ABORTED")
+    for name in args.profiles.split(","):
+        eps = load_profile(name).controller.eps_inv
+        for label, over in (("shipped", []), ("1/eps halved", [f"controller.eps_inv={eps / 2!r}"])):
+            counts = dict.fromkeys(("PASS", "FAIL", "INVALID", "ABORTED"), 0)
+            for i in range(args.n):
+                counts[_run(name, over, tmp / f"d-{name}-{i}.mcap", args.interface, args.channel).verdict] += 1
+                (tmp / f"d-{name}-{i}.mcap").unlink(missing_ok=True)
+            print(f"{name:14s} {label:12s} {counts['PASS']:4d} {counts['FAIL']:4d} {counts['INVALID']:7d} "
+                  f"{counts['ABORTED']:7d}")
+
+
+def _rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def soak(args, tmp: Path) -> None:
+    samples: list[tuple[float, float]] = []
+    done = threading.Event()
+    t0 = time.monotonic()
+
+    def sample() -> None:
+        while not done.wait(10.0):
+            samples.append((time.monotonic() - t0, _rss_mb()))
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    out = tmp / "soak.mcap"
+    o = _run("sine", [f"duration_s={args.soak}"], out, args.interface, args.channel)
+    t_end = time.monotonic()
+    done.set()
+    for t, mb in samples:
+        print(f"t {t:7.1f} s  bench RSS {mb:7.1f} MB")
+    print(f"verdict {o.verdict} {o.report.invalid_reason if o.report else o.aborted}; run + recording + judge "
+          f"{t_end - t0:.1f} s")
+    rec = read_recording(out)
+    per_min: dict[int, int] = {}
+    stalls: dict[int, int] = {}
+    for _t, ev in rec.events:
+        if ev.get("kind") == MISSES_EVENT:
+            first = ev.get("first_measured_tick") or 0
+            for a, c in ev.get("ranges") or ():
+                per_min[(a - first) // 300000] = per_min.get((a - first) // 300000, 0) + c
+        elif ev.get("kind") == STALL_EVENT and ev["t_run_s"] >= 0:
+            stalls[int(ev["t_run_s"] // 60)] = stalls.get(int(ev["t_run_s"] // 60), 0) + 1
+    for minute in sorted(set(per_min) | set(stalls)):
+        print(f"minute {minute}: {per_min.get(minute, 0)} deadline misses "
+              f"({100 * per_min.get(minute, 0) / 300000:.2f} %), {stalls.get(minute, 0)} stalls")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profiles", default="step,sine,chirp,square")
-    ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--lockstep-profile", default="sine")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=3.0)
+    ap.add_argument("--discrimination", action="store_true")
+    ap.add_argument("--n", type=int, default=10, help="--discrimination: runs per profile and controller")
+    ap.add_argument("--profiles", default=",".join(p for p in SHIPPED if p in list_profiles()))
+    ap.add_argument("--soak", type=float, default=None, metavar="SECONDS")
     ap.add_argument("-i", "--interface")
     ap.add_argument("-c", "--channel")
-    ap.add_argument("--stalls", action="store_true", help="only measure how often the host stalls a pinned busy loop")
     args = ap.parse_args()
-    if args.stalls:
-        print(host_stalls())
-        return
     tmp = Path(tempfile.mkdtemp(prefix="bench-rt-"))
-    print("profile   mode      passed  " + "  ".join(COLS))
-    for name in args.profiles.split(","):
-        for i in range(args.repeat):
-            prof = load_profile(name)
-            bus = resolve_bus_config(args.interface, args.channel)
-            out = run_on_bus(prof, RunOptions(bus=bus, output=tmp / f"{name}-{i}.mcap", mode="realtime"))
-            t = out.timing
-            passed = "aborted" if out.aborted else (out.report.passed if out.report else "?")
-            print(f"{name:9s} realtime  {passed!s:6s}  " + "  ".join(_fmt(t.get(c, "-")) for c in COLS))
-            if out.aborted:
-                print(f"          ({out.aborted})")
-    prof = load_profile(args.lockstep_profile)
-    bus = resolve_bus_config(args.interface, args.channel)
-    out = run_on_bus(prof, RunOptions(bus=bus, output=tmp / "lockstep.mcap", mode="lockstep"))
-    print(f"lockstep {args.lockstep_profile}: {out.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s "
-          f"({prof.n_ticks} ticks), passed={out.report.passed if out.report else '?'}")
+    if args.discrimination:
+        discrimination(args, tmp)
+    elif args.soak:
+        soak(args, tmp)
+    else:
+        side_by_side(args, tmp)
 
 
 if __name__ == "__main__":

@@ -219,7 +219,7 @@ def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     # the bench run recovered: valid, indexed, judged again from the recording alone
     p = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(rr.recovered), "--json"],
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode in (0, 1), p.stderr
+    assert p.returncode in (0, 1, 4), p.stderr  # PASS, FAIL or INVALID (the rig did not keep real time)
 
 
 def test_clear_fault_refused_while_cause_present(tmp_path):

@@ -101,14 +101,15 @@ class RunOutcome:
     report: Report | None
     timing: dict[str, Any] = field(default_factory=dict)
     aborted: str | None = None
+    #: the abort was a driver watchdog that a stall of the rig tripped (then INVALID, not ABORTED)
+    aborted_by_stall: bool = False
 
     @property
     def verdict(self) -> str:
-        """``PASS``, ``FAIL``, ``INVALID`` (the rig did not keep real time) or ``ABORTED``."""
-        if self.report is not None and not self.report.valid:
-            return "INVALID"
+        """``PASS``, ``FAIL``, ``INVALID`` (the rig did not keep real time) or ``ABORTED`` (it did
+        not complete: Ctrl-C, a child died, a node went silent, a driver fault of its own)."""
         if self.aborted:
-            return "ABORTED"
+            return "INVALID" if self.aborted_by_stall else "ABORTED"
         return self.report.verdict if self.report is not None else "ABORTED"
 
 
@@ -387,12 +388,14 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         timing.update(rig.timing)
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
-        invalid = rigtime.stall_behind_abort(aborted, s, rig, profile) if rig is not None else None
+        invalid = None
+        if rig is not None and not aborted.startswith("interrupted"):
+            invalid = rigtime.stall_behind_abort(aborted, s, rig, profile)
         if invalid is not None:
             writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
     writer.event(t_run[1], TIMING_EVENT, **timing)
     report = judge_and_close(writer, meta, attachments, png=opts.png)
-    return RunOutcome(Path(opts.output), report, timing, aborted)
+    return RunOutcome(Path(opts.output), report, timing, aborted, invalid is not None if aborted else False)
 
 
 def _with_hook(progress, hook, children: Children):
