@@ -63,7 +63,7 @@ def read_recording(path: str | Path) -> Recording:
                     events.append((message.log_time, json.loads(message.data)))
                 elif channel.topic == METRICS_TOPIC:
                     metrics = json.loads(message.data)
-            if not frames and captured:  # a capture-mode run cut off before close (see bench recover)
+            if captured:  # a capture-mode (realtime) run: every frame, in arrival order
                 frames = captured
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
@@ -72,3 +72,20 @@ def read_recording(path: str | Path) -> Recording:
     except (McapError, ValueError, KeyError, OSError, EOFError, struct.error) as exc:
         raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
     return Recording(p, frames, events, metadata, attachments, metrics, topics)
+
+
+def iter_capture(stream: Any):
+    """The frames of the /can/capture topic of an MCAP stream that may be unfinished (no summary:
+    a recording still being written, after ``RunWriter.flush``), in the order they were written."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    capture_ids: set[int] = set()
+    try:
+        for rec in StreamReader(stream, validate_crcs=False).records:
+            if isinstance(rec, Channel) and rec.topic == CAPTURE_TOPIC:
+                capture_ids.add(rec.id)
+            elif isinstance(rec, Message) and rec.channel_id in capture_ids:
+                yield from unpack_capture(rec.data)
+    except (McapError, ValueError, EOFError, struct.error):
+        return  # the unfinished tail

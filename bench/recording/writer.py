@@ -3,6 +3,8 @@
 One run is one MCAP file (integer nanosecond log times):
 
 - ``/can/raw``: every frame seen on the bus, in arrival order (``{"id", "data", "dlc"}``, data as hex);
+  in capture mode (realtime runs) only the control-plane frames, and ``/can/capture`` holds every
+  frame in arrival order (compact binary batches);
 - ``/can/<MessageName>``: the decoded signals of each frame (JSON, one JSON schema per message, so
   Foxglove can plot them), with ``node_id``;
 - ``/bench/events``: run and fault events (``{"kind", ...}``);
@@ -74,6 +76,21 @@ def unpack_capture(blob: bytes) -> list[RawFrame]:
     return out
 
 
+#: messages a capture-mode recording keeps in /can/capture only (the 5 kHz loop and its companions)
+CAPTURE_ONLY_MESSAGES = frozenset({"EncoderFeedback", "MotorCommand", "TorqueSetpoint", "PlantTruth",
+                                   "DriverTelemetry"})
+
+
+def _loop_frame(codec: Any, arbitration_id: int) -> bool:
+    identify = getattr(codec, "identify", None)
+    if identify is None:
+        return True
+    try:
+        return identify(arbitration_id)[0] in CAPTURE_ONLY_MESSAGES
+    except Exception:  # noqa: BLE001 - an unknown id: a control-plane frame (recorded per frame, decode_error)
+        return False
+
+
 def _finite_or_none(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
@@ -126,12 +143,17 @@ class RunWriter:
         self.frames_written = 0
         self.kept_frames: list[RawFrame] | None = [] if keep_frames else None
         self.kept_events: list[tuple[int, dict[str, Any]]] = []
-        # capture mode (realtime runs): frames are kept in memory and written every
-        # CAPTURE_BATCH frames as one compact binary message on /can/capture; the per-frame /can/raw
-        # and decoded topics are written by close(). A recorder on a loaded 2-core host spends ~3x
-        # less per frame that way, and a killed run still leaves its frames in the file.
+        # capture mode (realtime runs): every frame goes to /can/capture, CAPTURE_BATCH frames per
+        # compact binary message, as the run goes; only the control plane (heartbeats, DriverControl,
+        # ParamSet/ParamAck, ...: tens of frames a second) is also written per frame (/can/raw and
+        # decoded topics). The 5 kHz loop frames are never kept in memory nor decoded here: the
+        # recorder's memory stays flat and close() takes the same time after a run of any length.
         self._deferred: list[RawFrame] | None = [] if capture else None
-        self._capture_from = 0
+        self._capture_only: dict[int, bool] = {}
+        self.capture_frames = 0
+        #: frames recorded per payload length while ``count_traffic`` is set (the run's bus load)
+        self.traffic: dict[int, int] = {}
+        self.count_traffic = False
         self._capture_ch = self._writer.register_channel(topic=CAPTURE_TOPIC, message_encoding=CAPTURE_ENCODING,
                                                          schema_id=0) if capture else None
         self.decode_errors = 0
@@ -165,14 +187,22 @@ class RunWriter:
         self.frames_written += 1
         if log_time_ns > self._last_t:
             self._last_t = log_time_ns
+        if self.count_traffic:
+            self.traffic[len(data)] = self.traffic.get(len(data), 0) + 1
         deferred = self._deferred
         if deferred is not None:
             rf = RawFrame(log_time_ns, arbitration_id, bytes(data))
             deferred.append(rf)
             if self.kept_frames is not None:
                 self.kept_frames.append(rf)
-            if len(deferred) - self._capture_from >= CAPTURE_BATCH:
+            if len(deferred) >= CAPTURE_BATCH:
                 self.flush_capture()
+            only = self._capture_only.get(arbitration_id)
+            if only is None:
+                only = self._capture_only[arbitration_id] = _loop_frame(self._codec, arbitration_id)
+            if not only:
+                self._raw_message(log_time_ns, arbitration_id, data)
+                self._decoded_frame(log_time_ns, arbitration_id, data)
             return
         if self.kept_frames is not None:
             self.kept_frames.append(RawFrame(log_time_ns, arbitration_id, bytes(data)))
@@ -181,11 +211,11 @@ class RunWriter:
 
     def flush_capture(self) -> None:
         """Write the frames captured since the last flush as one /can/capture message."""
-        deferred = self._deferred
-        if deferred is None or self._capture_from >= len(deferred):
+        batch = self._deferred
+        if not batch:
             return
-        batch = deferred[self._capture_from:]
-        self._capture_from = len(deferred)
+        self._deferred = []
+        self.capture_frames += len(batch)
         self._seq += 1
         self._writer.add_message(self._capture_ch, batch[0].log_time_ns, pack_capture(batch),
                                  batch[-1].log_time_ns, self._seq)
@@ -230,9 +260,6 @@ class RunWriter:
         self._closed = True
         try:
             self.flush_capture()
-            for rf in self._deferred or ():
-                self._raw_message(rf.log_time_ns, rf.arbitration_id, rf.data)
-                self._decoded_frame(rf.log_time_ns, rf.arbitration_id, rf.data)
             if metrics is not None:
                 self._put(self._metrics_ch, self._last_t, metrics)
             self._writer.finish()

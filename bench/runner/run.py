@@ -51,7 +51,7 @@ from bench.runner import rigtime
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
-from bench.runner.timing import traffic_figures
+from bench.runner.timing import traffic_from_counts
 from bench.session import BenchFrames
 from bench.sim.offline import recording_metadata
 from bench.transport import Bus, BusConfig, open_bus
@@ -320,7 +320,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     stats_path = workdir / "plant_stats.json"
     driver_stats_path = workdir / "driver_stats.json"
     children = Children(workdir)
-    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=True,
+    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=False,
                        capture=True)
     aborted: str | None = None
     t_run = [0, 0]
@@ -349,6 +349,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
+        writer.count_traffic = True
         s.watch_silence = not opts.attach
         t = profile.timeouts
         s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
@@ -358,6 +359,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             else:
                 _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
+        writer.count_traffic = False
         s.watch_silence = False
         s.send(bf.control("DISABLE"))
         s.wait(lambda: _driver_state(s) != "ENABLED", opts.reply_timeout_s, "DISABLED heartbeat after DISABLE")
@@ -545,5 +547,6 @@ def _timing(stats_path: Path, writer: RunWriter, t_run: list[int]) -> dict[str, 
         out.update({k: v for k, v in plant.items() if isinstance(v, (int, float)) and k not in skip})
     except (OSError, ValueError):
         pass
-    out.update(traffic_figures(writer.kept_frames or [], t_run[0], t_run[1]))
+    writer.count_traffic = False
+    out.update(traffic_from_counts(writer.traffic, (t_run[1] - t_run[0]) * 1e-9))
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
