@@ -130,8 +130,13 @@ def test_realtime_run_records_timing(tmp_path, bus_kind):
         assert key in outcome.timing, key
     rec = read_recording(out)
     assert rec.metrics is not None and "metrics" in rec.metrics
-    assert rec.topics.get("/can/MotorCommand", 0) > 100
-    assert judge_recording(out).metrics["samples"] > 0
+    # the loop frames are in /can/capture (compact, as the run goes), the control plane per frame too
+    assert rec.topics.get("/can/capture", 0) > 0 and rec.topics.get("/can/Heartbeat", 0) > 0
+    assert "/can/MotorCommand" not in rec.topics
+    assert len(loop_frames(out)["MotorCommand"]) > 100
+    again = judge_recording(out)
+    assert again.metrics["samples"] > 0
+    assert rec.metrics["verdict"] in ("PASS", "FAIL", "INVALID") and again.verdict == rec.metrics["verdict"]
 
 
 @pytest.mark.slow

@@ -74,18 +74,47 @@ def read_recording(path: str | Path) -> Recording:
     return Recording(p, frames, events, metadata, attachments, metrics, topics)
 
 
-def iter_capture(stream: Any):
-    """The frames of the /can/capture topic of an MCAP stream that may be unfinished (no summary:
-    a recording still being written, after ``RunWriter.flush``), in the order they were written."""
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
+class StreamedFrames:
+    """The frames of a finished recording, read from the file each time they are iterated (a
+    recording of any length judged without holding its frames in memory)."""
 
-    capture_ids: set[int] = set()
+    def __init__(self, path: Path, topic: str) -> None:
+        self.path, self.topic = path, topic
+
+    def __iter__(self):
+        with self.path.open("rb") as fh:
+            for _schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
+                if self.topic == CAPTURE_TOPIC:
+                    yield from unpack_capture(msg.data)
+                else:
+                    obj = json.loads(msg.data)
+                    yield RawFrame(msg.log_time, int(obj["id"]), bytes.fromhex(obj["data"]))
+
+
+def stream_recording(path: str | Path) -> Recording:
+    """Like :func:`read_recording`, but ``frames`` is a :class:`StreamedFrames` read on iteration."""
+    p = Path(path)
     try:
-        for rec in StreamReader(stream, validate_crcs=False).records:
-            if isinstance(rec, Channel) and rec.topic == CAPTURE_TOPIC:
-                capture_ids.add(rec.id)
-            elif isinstance(rec, Message) and rec.channel_id in capture_ids:
-                yield from unpack_capture(rec.data)
-    except (McapError, ValueError, EOFError, struct.error):
-        return  # the unfinished tail
+        with p.open("rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            if summary is None:
+                raise RecordingError(f"{p}: recording has no summary (cut off?); try `bench recover {p}`")
+            counts = summary.statistics.channel_message_counts if summary.statistics else {}
+            topics = {summary.channels[cid].topic: n for cid, n in counts.items() if cid in summary.channels}
+            events: list[tuple[int, dict[str, Any]]] = []
+            metrics: dict[str, Any] | None = None
+            for _schema, channel, message in reader.iter_messages(topics=[EVENTS_TOPIC, METRICS_TOPIC],
+                                                                  log_time_order=False):
+                if channel.topic == EVENTS_TOPIC:
+                    events.append((message.log_time, json.loads(message.data)))
+                else:
+                    metrics = json.loads(message.data)
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    except FileNotFoundError as exc:
+        raise RecordingError(f"{p}: no such recording") from exc
+    except (McapError, ValueError, KeyError, OSError, EOFError, struct.error) as exc:
+        raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
+    topic = CAPTURE_TOPIC if topics.get(CAPTURE_TOPIC) else RAW_TOPIC
+    return Recording(p, StreamedFrames(p, topic), events, metadata, attachments, metrics, topics)  # type: ignore[arg-type]

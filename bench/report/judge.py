@@ -15,7 +15,7 @@ from typing import Any
 from bench.errors import RecordingError
 from bench.profiles import Limit, Profile, load_profile_text
 from bench.protocol import Codec
-from bench.recording.reader import Recording, iter_capture, read_recording
+from bench.recording.reader import Recording, stream_recording
 from bench.recording.writer import RunWriter
 from bench.report.metrics import compute_metrics
 from bench.report.plots import plot_run
@@ -149,7 +149,7 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
 
 def judge_recording(path: str | Path, *, png: str | Path | None = None) -> Report:
     """Judge one recording against its profile's limits; write the plot to ``png`` if given."""
-    return judge_run(read_recording(path), png=png)
+    return judge_run(stream_recording(path), png=png)
 
 
 def judge_run(rec: Recording, *, png: str | Path | None = None) -> Report:
@@ -279,21 +279,12 @@ def _fmt(v: float) -> str:
 def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,
                     png: str | Path | None = None) -> Report:
     """Judge what ``writer`` recorded (kept in memory), write the report into ``/metrics``, close the file."""
-    frames: Any = writer.kept_frames
-    stream = None
-    if frames is None and writer.path is not None:
-        # a capture-mode recording keeps no frames in memory: stream them back from the file
-        writer.flush()
-        stream = open(writer.path, "rb")  # noqa: SIM115 - closed below
-        frames = iter_capture(stream)
-    rec = Recording(writer.path or Path("<stream>"), frames if frames is not None else [], writer.kept_events,
-                    metadata, {k: v[1] for k, v in attachments.items()}, None)
+    rec = Recording(writer.path or Path("<stream>"), writer.kept_frames or [], writer.kept_events, metadata,
+                    {k: v[1] for k, v in attachments.items()}, None)
     report = None
     try:
         report = judge_run(rec, png=png)
     finally:
-        if stream is not None:
-            stream.close()
         writer.close(report.as_dict() if report is not None else None)
     return report
 

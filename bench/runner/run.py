@@ -45,7 +45,8 @@ from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
-from bench.report.judge import TIMING_EVENT, Report, judge_and_close
+from bench.recording.amend import add_metrics
+from bench.report.judge import TIMING_EVENT, Report, judge_recording
 from bench.procutil import NoGC, Stall
 from bench.runner import rigtime
 from bench.runner.children import Children, make_workdir
@@ -103,6 +104,8 @@ class RunOutcome:
     aborted: str | None = None
     #: the abort was a driver watchdog that a stall of the rig tripped (then INVALID, not ABORTED)
     aborted_by_stall: bool = False
+    #: seconds from the end of the setpoint stream to the recording being finished (before judging)
+    finished_s: float | None = None
 
     @property
     def verdict(self) -> str:
@@ -396,8 +399,13 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if invalid is not None:
             writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
     writer.event(t_run[1], TIMING_EVENT, **timing)
-    report = judge_and_close(writer, meta, attachments, png=opts.png)
-    return RunOutcome(Path(opts.output), report, timing, aborted, invalid is not None if aborted else False)
+    writer.close()  # the recording is finished now, whatever the judge makes of it
+    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
+    finished_s = time.monotonic() - end if end is not None else None
+    report = judge_recording(opts.output, png=opts.png)
+    add_metrics(opts.output, report.as_dict())
+    return RunOutcome(Path(opts.output), report, timing, aborted, invalid is not None if aborted else False,
+                      finished_s)
 
 
 def _with_hook(progress, hook, children: Children):
