@@ -30,7 +30,7 @@ limits:
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
-# (measured: benchmarks/bench_realtime.py --stalls), and the bench itself was seen to stall > 20 ms,
+# (measured: benchmarks/bench_realtime.py: its floor line), and the bench itself was seen to stall > 20 ms,
 # so shipped profiles allow 20 ms / 50 ms. Offline and lockstep results do not depend on these.
 timeouts:
   setpoint_s: 0.05
