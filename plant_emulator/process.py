@@ -125,6 +125,8 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 t_emu0 = n * dt
             return
         t_loop = fr.timestamp_s - t0
+        if not -1.0 < t_loop - now < 1.0:  # a timestamp not on this loop's clock: use the read time
+            t_loop = now
         t_rx = emu(t_loop)
         hi = emu(now)
         if not plant.t_s <= t_rx <= hi:
@@ -164,7 +166,7 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
             # command at its receive instant (a frame that came after t_tick waits for the emission).
             later = []
             while (fr := bus.recv(0.0)) is not None:
-                if fr.arbitration_id == cmd_id and fr.timestamp_s - t0 > t_tick:
+                if fr.arbitration_id == cmd_id and t_tick < fr.timestamp_s - t0 < t_tick + 1.0:
                     later.append(fr)
                 else:
                     take(fr, now)

@@ -43,15 +43,16 @@ class ScriptedBus:
     """The driver side of the loop, scripted: answers encoder frame n after ``latency_s(n)`` (None:
     never); ``pause_after(n)``: the plant is descheduled this long right after sending encoder n."""
 
-    def __init__(self, clock: Clock, latency_s, pause_after) -> None:
+    def __init__(self, clock: Clock, latency_s, pause_after, ts_offset_s: float = 0.0) -> None:
         self.clock, self.latency_s, self.pause_after = clock, latency_s, pause_after
+        self.ts_offset_s = ts_offset_s  # receive timestamps on another clock
         self.queue: list[Frame] = []
         self.counter = AliveCounter()
         self.enc_id = CODEC.frame_id("EncoderFeedback", 1)
         self.cmd_id = CODEC.frame_id("MotorCommand", 1)
         self.pending_pause = 0.0
         fid, data = frames.torque_setpoint(CODEC, 0.0, 0.0, 0.0, AliveCounter().next(), node_id=1)
-        self.queue.append(Frame(clock.t, fid, data))  # the run's first setpoint, before tick 0
+        self.queue.append(Frame(clock.t + ts_offset_s, fid, data))  # the run's first setpoint, before tick 0
 
     def send(self, fid: int, data: bytes) -> None:
         if fid != self.enc_id:
@@ -60,7 +61,7 @@ class ScriptedBus:
         lat = self.latency_s(seq)
         if lat is not None:
             cid, cdata = frames.motor_command(CODEC, 0.0, seq, self.counter.next(), node_id=1)
-            self.queue.append(Frame(self.clock.t + lat, cid, cdata))
+            self.queue.append(Frame(self.clock.t + lat + self.ts_offset_s, cid, cdata))
             self.queue.sort(key=lambda f: f.timestamp_s)
         self.pending_pause = self.pause_after(seq)
 
@@ -68,9 +69,9 @@ class ScriptedBus:
         if self.pending_pause:
             self.clock.t += self.pending_pause
             self.pending_pause = 0.0
-        if self.queue and self.queue[0].timestamp_s <= self.clock.t + timeout_s:
+        if self.queue and self.queue[0].timestamp_s - self.ts_offset_s <= self.clock.t + timeout_s:
             fr = self.queue.pop(0)
-            self.clock.t = max(self.clock.t, fr.timestamp_s)
+            self.clock.t = max(self.clock.t, fr.timestamp_s - self.ts_offset_s)
             return fr
         self.clock.t += max(timeout_s, 1e-6)  # a real clock always moves on
         return None
@@ -80,9 +81,9 @@ def _plant() -> PlantCore:
     return PlantCore(CODEC, PlantConfig.from_profile(load_profile("sine", ["duration_s=0.05"])))
 
 
-def _run(latency_s, pause_after=lambda n: 0.0, ticks: int = 80):
+def _run(latency_s, pause_after=lambda n: 0.0, ticks: int = 80, ts_offset_s: float = 0.0):
     clock = Clock()
-    bus = ScriptedBus(clock, latency_s, pause_after)
+    bus = ScriptedBus(clock, latency_s, pause_after, ts_offset_s)
     return run_realtime(bus, _plant(), lambda: False, clock=clock, max_ticks=ticks)
 
 
@@ -106,6 +107,14 @@ def test_a_command_counts_by_when_it_was_received_not_when_the_plant_read_it():
                  pause_after=lambda n: 1.3 * DT if n in (30, 40) else 0.0)
     assert stats.missed_ticks.ranges == [[40, 1]]
     assert stats.overruns == 0
+
+
+def test_timestamps_on_another_clock_fall_back_to_the_read_time():
+    # e.g. a transport stamping frames with a clock the plant does not use: still counted, by read time
+    # (tick 40's answer came after tick 41 began; the plant, descheduled, read it before starting 41)
+    stats = _run(lambda n: 1.2 * DT if n == 40 else 0.25 * DT, pause_after=lambda n: 1.3 * DT if n == 40 else 0.0,
+                 ts_offset_s=-1e6)
+    assert stats.missed_ticks.ranges == [[40, 1]]
 
 
 def test_plant_stall_is_recorded_with_its_length():
