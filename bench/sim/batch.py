@@ -581,8 +581,7 @@ def run_batch(base: Profile, param_sets: Sequence[Mapping[str, Any]] | Sequence[
             else:
                 metrics = compute_metrics(_series_of(result, rec, j, p), p.setpoint.signal, duration_s=p.duration_s)
             # the same post-processing as bench.report.judge.judge_run (no timing events offline)
-            metrics["rejected_frames"] = 0  # a healthy in-process run: no node refuses a frame
-            metrics["bad_frames_on_bus"] = 0
+            metrics.update(bad_frames=0, bad_frames_on_bus=0, stale_commands=0)  # healthy in-process run
             metrics["mode"] = "batch"
             limits = p.limits
             implicit = getattr(_judge, "COVERAGE_LIMIT", None)
