@@ -194,6 +194,7 @@ def test_realtime_recording_within_budget_keeps_its_verdict(offline_step, tmp_pa
     m = rep.metrics
     assert m["deadline_miss_pct"] == pytest.approx(100 * 10 / 1500)
     assert (m["host_stalls"], m["longest_host_stall_s"]) == (1, 0.0005)
+    assert m["stalls"] == [{"process": "motor-driver", "t_run_s": 0.1, "duration_s": 0.0005}]
     assert rep.verdict == "PASS" and rep.as_dict()["verdict"] == "PASS"
 
 

@@ -32,6 +32,8 @@ STALL_EVENT = "host_stall"
 MISSES_EVENT = "deadline_misses"
 PROFILE_START_EVENT = "profile_start"
 INVALID_EVENT = "run_invalid"
+#: how many stalls a report lists (the longest; the recording has every one as an event)
+STALLS_LISTED = 50
 #: runs whose verdict needs the rig to have kept real time; offline and lockstep never do
 REALTIME_MODES = ("realtime", "attached")
 #: Implicit on every run: a recording that misses part of the profile (cut off, aborted) cannot pass.
@@ -234,7 +236,11 @@ def realtime_figures(rec: Recording, series: RunSeries, profile: Profile) -> dic
     # the share of the window the most stalled process lost
     out["host_stall_pct"] = (100.0 * max(per_process.values(), default=0.0) / window_s if window_s > 0
                              else math.nan)
-    worst = max(judged, key=lambda ev: float(ev["duration_s"]), default=None)
+    # each stall with its time and process (the longest STALLS_LISTED, in time order; all are events)
+    longest = sorted(judged, key=lambda ev: float(ev["duration_s"]), reverse=True)[:STALLS_LISTED]
+    out["stalls"] = [{"process": ev.get("process"), "t_run_s": float(ev["t_run_s"]),
+                      "duration_s": float(ev["duration_s"])} for ev in sorted(longest, key=lambda ev: ev["t_run_s"])]
+    worst = longest[0] if longest else None
     out["longest_host_stall_s"] = float(worst["duration_s"]) if worst is not None else 0.0
     if worst is not None:
         out["worst_host_stall"] = {"process": worst.get("process"), "t_run_s": float(worst["t_run_s"]),

@@ -462,12 +462,14 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     cpu0 = time.process_time()
     k = 1
     enabled_seen = False
+    stall_end = -math.inf
     while k < n_sp:
         now = time.monotonic()
         due = t0 + k * period
         if now >= due:
-            if now - due > period:  # the bench itself did not keep its setpoint period
-                s.bench_stalls.append(Stall("bench", due, now - due))
+            if now - due > period and due > stall_end:  # the bench itself did not keep its period
+                s.bench_stalls.append(Stall("bench", due, now - due))  # (once: not per setpoint caught up)
+                stall_end = now
             s.send(bf.setpoint(k))
             k += 1
             if progress is not None and k % 20 == 0:
