@@ -23,8 +23,10 @@ from bench.report.judge import INVALID_EVENT, MISSES_EVENT, STALL_EVENT, describ
 
 __all__ = ["INVALID_EVENT", "RigTime", "collect", "stall_behind_abort"]
 
-#: driver faults a stall of the rig can cause (a watchdog), with the profile timeout behind each
-WATCHDOG_FAULTS = {"ENCODER_TIMEOUT": "encoder_s", "SETPOINT_TIMEOUT": "setpoint_s"}
+#: driver faults a stall of the rig can cause (a watchdog): the profile timeout behind each, and the
+#: processes whose stall starves it (the sender of the watched stream, or the driver itself)
+WATCHDOG_FAULTS = {"ENCODER_TIMEOUT": ("encoder_s", ("plant-emulator", "motor-driver")),
+                   "SETPOINT_TIMEOUT": ("setpoint_s", ("bench", "motor-driver"))}
 #: a stall explains a watchdog trip when it lasted at least this share of the watchdog's timeout
 EXPLAINS_SHARE = 0.5
 
@@ -94,13 +96,14 @@ def stall_behind_abort(aborted: str, session: Any, rig: RigTime, profile: Profil
     if profile.faults or session is None or session.driver_fault is None:
         return None
     t_fault, code = session.driver_fault
-    key = WATCHDOG_FAULTS.get(code)
-    if key is None or code not in aborted:
+    watched = WATCHDOG_FAULTS.get(code)
+    if watched is None or code not in aborted:
         return None
+    key, processes = watched
     timeout = float(getattr(profile.timeouts, key))
     # the fault is heard by the bench up to a heartbeat period (20 ms) after the watchdog tripped
     window = (t_fault - timeout - 0.1, t_fault)
-    cands = [st for st in rig.stalls if st.duration_s >= EXPLAINS_SHARE * timeout
+    cands = [st for st in rig.stalls if st.process in processes and st.duration_s >= EXPLAINS_SHARE * timeout
              and st.t_mono_s <= window[1] and st.t_mono_s + st.duration_s >= window[0]]
     if not cands:
         return None
