@@ -243,3 +243,26 @@ def test_realtime_budget_section(tmp_path):
         with pytest.raises(ConfigError):
             load_profile(str(tmp_path / "q.yaml"))
     assert not math.isnan(DEFAULT_REALTIME_BUDGET[0].value)
+
+
+@pytest.mark.parametrize("process, code, explained", [
+    ("plant-emulator", "ENCODER_TIMEOUT", True), ("motor-driver", "ENCODER_TIMEOUT", True),
+    ("bench", "ENCODER_TIMEOUT", False),  # the bench does not send encoder frames
+    ("bench", "SETPOINT_TIMEOUT", True), ("plant-emulator", "SETPOINT_TIMEOUT", False),
+])
+def test_a_watchdog_trip_is_put_down_to_a_stall_only_of_a_process_that_feeds_it(process, code, explained):
+    from types import SimpleNamespace
+
+    from bench.procutil import Stall
+    from bench.runner.rigtime import RigTime, stall_behind_abort
+
+    prof = load_profile("step")  # encoder watchdog 20 ms, setpoint 50 ms
+    timeout = prof.timeouts.encoder_s if code == "ENCODER_TIMEOUT" else prof.timeouts.setpoint_s
+    session = SimpleNamespace(driver_fault=(100.0, code))
+    rig = RigTime(stalls=[Stall(process, 100.0 - 1.2 * timeout, 1.1 * timeout)], t_profile_mono=99.0)
+    reason = stall_behind_abort(f"driver faulted during the run: {code}", session, rig, prof)
+    assert (reason is not None) == explained
+    if explained:
+        assert process in reason and code in reason and "not a driver fault" in reason
+    short = RigTime(stalls=[Stall(process, 100.0 - 0.5 * timeout, 0.2 * timeout)], t_profile_mono=99.0)
+    assert stall_behind_abort(f"driver faulted during the run: {code}", session, short, prof) is None
