@@ -13,6 +13,7 @@ Default: side by side in one run, on the host-local bus (or -i/-c):
     python benchmarks/bench_realtime.py [--runs 5] [--duration 3] [-i IF -c CH]
     python benchmarks/bench_realtime.py --discrimination [--n 10]   # PASS/FAIL/INVALID per profile
     python benchmarks/bench_realtime.py --soak 600                   # RSS, misses per minute, stalls
+    python benchmarks/bench_realtime.py --costs                      # CPU per tick of each process's work
 """
 
 from __future__ import annotations
@@ -202,6 +203,86 @@ def soak(args, tmp: Path) -> None:
               f"({100 * per_min.get(minute, 0) / 300000:.2f} %), {stalls.get(minute, 0)} stalls")
 
 
+def _best_us(fn, n: int = 2000, repeat: int = 5) -> float:
+    """Microseconds per call of ``fn`` (the best of ``repeat`` batches: the least disturbed by the host)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t) / n)
+    return best * 1e6
+
+
+def costs(args) -> None:
+    """Where a tick's CPU time goes: each process's per-tick work, timed in this process (the best of
+    several batches), next to the 200 us period. Sums per second show each process's CPU share."""
+    from bench.driver.core import DriverConfig, DriverCore
+    from bench.protocol import AliveCounter, Codec, frames
+    from bench.recording.writer import RunWriter
+    from plant_emulator.core import PlantConfig, PlantCore
+
+    codec = Codec.load()
+    prof = load_profile("sine")
+    plant = PlantCore(codec, PlantConfig.from_profile(prof))
+    drv = DriverCore(codec, DriverConfig())
+    enc_id = codec.frame_id("EncoderFeedback", 1)
+    cmd_id = codec.frame_id("MotorCommand", 1)
+    state = {"n": 0, "t": 0.0}
+
+    def plant_tick() -> None:
+        state["n"] += 1
+        state["t"] += 2e-4
+        plant.integrate_to(state["t"])
+        plant.tick = state["n"]
+        plant.emit()
+
+    n_calls = 2000 * 5 + 1
+    enc_ctr, cmd_ctr = AliveCounter(), AliveCounter()
+    encs = [frames.encoder_feedback(codec, i, 1000 + i, 1000, enc_ctr.next(), node_id=1)[1] for i in range(n_calls)]
+    cmds = [frames.motor_command(codec, 0.1, i, cmd_ctr.next(), node_id=1)[1] for i in range(n_calls)]
+    ci = {"plant": 0, "driver": 0}
+
+    def plant_take() -> None:  # a fresh, valid command answering the current tick
+        i = ci["plant"] = ci["plant"] + 1
+        plant.tick = i
+        plant.on_frame(cmd_id, cmds[i], 0.0)
+
+    def driver_frame() -> None:  # a fresh encoder frame, the next tick
+        i = ci["driver"] = ci["driver"] + 1
+        drv.on_frame(enc_id, encs[i], i * 2e-4)
+
+    enc = encs[0]
+    cfg = resolve_bus_config(args.interface, args.channel)
+    with open_bus(cfg) as bus, open_bus(cfg) as rx:
+        send_us = _best_us(lambda: bus.send(enc_id, enc), n=500)
+        rx.drain()
+        recv_us = _best_us(lambda: rx.recv(0.0), n=500)
+        drain_us = float("inf")
+        for _ in range(5):
+            for _ in range(500):
+                bus.send(enc_id, enc)
+            t = time.perf_counter()
+            got = len(rx.drain())
+            drain_us = min(drain_us, (time.perf_counter() - t) / max(got, 1) * 1e6)
+    with tempfile.TemporaryDirectory() as d:
+        w = RunWriter(Path(d) / "c.mcap", codec=codec, capture=True)
+        rec_us = _best_us(lambda: w.frame(1, enc_id, enc))
+        w.close()
+    rows = [("plant: integrate + emit one tick (RK4, encode)", _best_us(plant_tick), 5000),
+            ("plant: take one motor command (E2E, decode)", _best_us(plant_take), 5000),
+            ("driver: one encoder frame -> command (E2E, decode, QP, encode)", _best_us(driver_frame), 5000),
+            ("any: send one frame on the bus", send_us, 5000 + 2000),
+            ("any: poll the bus once (nothing queued)", recv_us, 0),
+            ("bench: receive one queued frame (drain)", drain_us, 12800),
+            ("bench: record one frame (capture)", rec_us, 12800)]
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} loadavg {open('/proc/loadavg').read().split()[:3]}; "
+          f"control period 200 us")
+    for what, us, per_s in rows:
+        share = f"{us * per_s / 1e4:5.1f} % of a CPU" if per_s else ""
+        print(f"{what:66s} {us:7.1f} us  {share}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
@@ -210,11 +291,14 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10, help="--discrimination: runs per profile and controller")
     ap.add_argument("--profiles", default=",".join(p for p in SHIPPED if p in list_profiles()))
     ap.add_argument("--soak", type=float, default=None, metavar="SECONDS")
+    ap.add_argument("--costs", action="store_true", help="CPU per tick of each process's work")
     ap.add_argument("-i", "--interface")
     ap.add_argument("-c", "--channel")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-rt-"))
-    if args.discrimination:
+    if args.costs:
+        costs(args)
+    elif args.discrimination:
         discrimination(args, tmp)
     elif args.soak:
         soak(args, tmp)
