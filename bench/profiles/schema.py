@@ -245,10 +245,10 @@ class Limit:
 
 
 #: The default real-time contract (see README, "Timing"): at most 5 % of the judged ticks may miss
-#: their deadline (a command applied one tick late is covered by the limits, which hold with up to
-#: 2 ticks of transport delay), and no loop of the rig may stall for more than 2 ms at once (10
-#: control periods: a motor command held that long moves the spring torque by more than the
-#: tightest shipped limit) or for more than 1 % of the judged window in all.
+#: their deadline (a command applied a tick late is what the limits are shown to absorb: they hold
+#: with up to 2 ticks of transport delay), no loop of the rig may stall for more than 2 ms at once
+#: (10 control periods, five times that delay: the plant holds a stale command or the setpoints jump
+#: by that much), and no process may lose more than 1 % of the judged window to stalls.
 DEFAULT_REALTIME_BUDGET: tuple[Limit, ...] = (
     Limit("deadline_miss_pct", "<=", 5.0),
     Limit("longest_host_stall_s", "<=", 0.002),
