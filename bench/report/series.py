@@ -9,6 +9,7 @@ as on the rig; attached runs (no encoder frames from an emulator) use the driver
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +48,49 @@ class RunSeries:
     order_misses: int = 0
 
 
+class _Commands:
+    """The recorded motor commands by tick, in compact arrays (a run of any length fits), and a bitmap
+    of the ticks that have one. A later command for a tick replaces an earlier one."""
+
+    def __init__(self) -> None:
+        self.ticks = array("q")
+        self.tau = array("d")
+        self.flags = bytearray()  # bit 0 active, bit 1 saturated
+        self.seen = bytearray()
+
+    def put(self, tick: int, value: tuple[float, bool, bool]) -> None:
+        self.ticks.append(tick)
+        self.tau.append(value[0])
+        self.flags.append(int(value[1]) | int(value[2]) << 1)
+        if tick >= 0:
+            if tick >= len(self.seen):
+                self.seen.extend(bytes(tick - len(self.seen) + 65536))
+            self.seen[tick] = 1
+
+    def __contains__(self, tick: int) -> bool:
+        return 0 <= tick < len(self.seen) and self.seen[tick] == 1
+
+    def lookup(self, ticks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """tau_m (NaN where none), active, saturated of the command answering each of ``ticks``."""
+        tau_m = np.full(ticks.shape, math.nan)
+        active = np.zeros(ticks.shape, bool)
+        sat = np.zeros(ticks.shape, bool)
+        if not len(self.ticks) or not ticks.size:
+            return tau_m, active, sat
+        ct = np.frombuffer(self.ticks, dtype=np.int64)
+        order = np.argsort(ticks, kind="stable")
+        st = ticks[order]
+        pos = np.searchsorted(st, ct)
+        ok = pos < st.size
+        ok[ok] = st[pos[ok]] == ct[ok]
+        idx = order[pos[ok]]
+        flags = np.frombuffer(self.flags, dtype=np.uint8)[ok]
+        tau_m[idx] = np.frombuffer(self.tau, dtype=np.float64)[ok]
+        active[idx] = (flags & 1) != 0
+        sat[idx] = (flags & 2) != 0
+        return tau_m, active, sat
+
+
 def _unwrap16(prev: int | None, seq: int) -> int:
     if prev is None:
         return seq
@@ -71,16 +115,17 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     tau_d = 0.0
     have_setpoint = False
     tick_of_seq: dict[int, int] = {}
-    enc_ticks: list[int] = []
-    enc_tau_d: list[float] = []
-    enc_tau_s: list[float] = []
-    enc_prev_seen: list[bool] = []
-    cmd: dict[int, tuple[float, bool, bool]] = {}
-    truth: list[tuple[float, float, float, float]] = []
-    tele: list[tuple[float, float, float]] = []
+    # per-tick values in compact arrays: a long run's series must not cost hundreds of bytes a tick
+    enc_ticks = array("q")
+    enc_tau_d = array("d")
+    enc_tau_s = array("d")
+    enc_prev_seen = bytearray()
+    cmd = _Commands()
+    truth = array("d")  # (t, tau_s true, tau_d, tau_ext) per PlantTruth frame
+    tele = array("d")  # (t, tau_s, V, tau_d) per DriverTelemetry frame
     last_tick: int | None = None
     early: dict[int, tuple[float, bool, bool]] = {}
-    sp_values: list[float] = []
+    sp_values = array("d")
     bad_frames = 0
     rejected_by_node: dict[int, int] = {}
     setpoint_rx: dict[int, Any] = {}
@@ -116,10 +161,10 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
             if early:
                 value = early.pop(int(s["Seq"]), None)
                 if value is not None:
-                    cmd[tick] = value
+                    cmd.put(tick, value)
             if not have_setpoint:
                 continue
-            enc_prev_seen.append((tick - 1) in cmd)
+            enc_prev_seen.append((tick - 1) in cmd)  # bool -> 0/1
             enc_ticks.append(tick)
             enc_tau_d.append(tau_d)
             th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
@@ -133,12 +178,12 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
                 # answers (two senders, two CPUs): keep it until that frame shows up.
                 early[seq] = value
                 continue
-            cmd[tick] = value
+            cmd.put(tick, value)
         elif name == "PlantTruth":
             if not have_setpoint or last_tick is None:
                 continue
             t = last_tick * dt
-            truth.append((t, float(s["TauSTrue"]), tau_d if have_setpoint else math.nan, float(s["TauExt"])))
+            truth.extend((t, float(s["TauSTrue"]), tau_d if have_setpoint else math.nan, float(s["TauExt"])))
         elif name == "DriverTelemetry":
             if not have_setpoint:
                 continue
@@ -146,22 +191,20 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
                 t = last_tick * dt
             else:
                 t = (fr.log_time_ns - t0_ns) * 1e-9
-            tele.append((t, float(s["TauS"]), float(s["V"]), tau_d if have_setpoint else math.nan))
-    ticks = np.asarray(enc_ticks, dtype=np.int64)
+            tele.extend((t, float(s["TauS"]), float(s["V"]), tau_d if have_setpoint else math.nan))
+    abs_ticks = np.frombuffer(enc_ticks, dtype=np.int64) if len(enc_ticks) else np.zeros(0, np.int64)
+    ticks = abs_ticks
     if ticks.size:
         ticks = ticks - ticks[0]
-        tau_m = np.array([cmd.get(t, (math.nan, False, False))[0] for t in enc_ticks])
-        active = np.array([cmd.get(t, (0.0, False, False))[1] for t in enc_ticks], dtype=bool)
-        sat = np.array([cmd.get(t, (0.0, False, False))[2] for t in enc_ticks], dtype=bool)
+        tau_m, active, sat = cmd.lookup(abs_ticks)
         source = "encoders"
         t_s = ticks * dt
-        tau_s = np.asarray(enc_tau_s)
-        tau_d_arr = np.asarray(enc_tau_d)
+        tau_s = np.frombuffer(enc_tau_s, dtype=np.float64)
+        tau_d_arr = np.frombuffer(enc_tau_d, dtype=np.float64)
     else:
         source = "telemetry"
-        t_s = np.array([r[0] for r in tele])
-        tau_s = np.array([r[1] for r in tele])
-        tau_d_arr = np.array([r[3] for r in tele])
+        te0 = np.asarray(tele, dtype=float).reshape(-1, 4)
+        t_s, tau_s, tau_d_arr = te0[:, 0].copy(), te0[:, 1].copy(), te0[:, 3].copy()
         tau_m = np.full(t_s.shape, math.nan)
         active = np.zeros(t_s.shape, bool)
         sat = np.zeros(t_s.shape, bool)
@@ -177,7 +220,7 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     te = np.asarray(tele, dtype=float).reshape(-1, 4)
     t_first = enc_ticks[0] * dt if enc_ticks else 0.0
     keep = t_s < duration_s - 0.5 * dt
-    prev_seen = np.asarray(enc_prev_seen, dtype=bool)[keep] if ticks.size else np.zeros(0, bool)
+    prev_seen = (np.frombuffer(enc_prev_seen, dtype=np.uint8)[keep] != 0) if ticks.size else np.zeros(0, bool)
     t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
     tr = tr[tr[:, 0] - t_first < duration_s - 0.5 * dt]
     te = te[te[:, 0] - t_first < duration_s - 0.5 * dt]
