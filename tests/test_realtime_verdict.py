@@ -51,11 +51,12 @@ def _bench(*args: str) -> subprocess.CompletedProcess:
 def test_invalid_run_exits_4_and_is_retried_with_every_attempt_recorded(tmp_path):
     out = tmp_path / "r.mcap"
     # a budget no run can meet (fewer than 0 ticks late): every attempt is INVALID
-    res = _bench("run", "step", "--set", "duration_s=0.2", "--set", "realtime.deadline_miss_pct=< 0",
+    loose = ("--set", "timeouts.encoder_s=0.5", "--set", "timeouts.setpoint_s=0.5", "--set", "timeouts.command_s=0.5")
+    res = _bench("run", "step", "--set", "duration_s=0.2", *loose, "--set", "realtime.deadline_miss_pct=< 0",
                  "--retries", "1", "--json", "-o", str(out))
     assert res.returncode == 4, res.stderr
     body = json.loads(res.stdout)
-    assert body["verdict"] == "INVALID" and "deadline_miss_pct" in body["invalid_reason"]
+    assert body["verdict"] == "INVALID" and "deadline_miss_pct" in body["invalid_reason"], body["invalid_reason"]
     paths = [a["recording"] for a in body["attempts"]]
     assert [a["verdict"] for a in body["attempts"]] == ["INVALID", "INVALID"]
     assert paths == [str(out), str(tmp_path / "r.retry1.mcap")]
@@ -66,7 +67,7 @@ def test_invalid_run_exits_4_and_is_retried_with_every_attempt_recorded(tmp_path
     rep = _bench("report", str(out))
     assert rep.returncode == 4 and "INVALID: " in rep.stdout
     # a budget every run meets: the limits decide (exit 0 or 1), no retry
-    res = _bench("run", "step", "--set", "duration_s=0.2", "--set", "realtime.deadline_miss_pct=<= 100",
+    res = _bench("run", "step", "--set", "duration_s=0.2", *loose, "--set", "realtime.deadline_miss_pct=<= 100",
                  "--set", "realtime.longest_host_stall_s=<= 1000", "--set", "realtime.host_stall_pct=<= 1000",
                  "--json", "-o", str(tmp_path / "ok.mcap"))
     body = json.loads(res.stdout)
