@@ -30,18 +30,12 @@ limits:
 # Watchdogs for runs over the bus on a shared host. The driver's own default is 3 control periods
 # (0.6 ms) for encoder loss; on this project's 2-vCPU CI machine a pinned, busy-polling loop with
 # nothing else running is still descheduled by the hypervisor for 1-8 ms several times a second
-# (measured: benchmarks/bench_realtime.py --stalls), and the bench itself was seen to stall > 20 ms,
+# (measured: benchmarks/bench_realtime.py: its floor line), and the bench itself was seen to stall > 20 ms,
 # so shipped profiles allow 20 ms / 50 ms. Offline and lockstep results do not depend on these.
 timeouts:
   setpoint_s: 0.05
   encoder_s: 0.02
   command_s: 0.02
-# Realtime on the 2-vCPU CI host (9 runs): rms 0.054-0.107, max 0.19-1.53 N m. The max comes from host
-# stalls: a driver descheduled for several ms leaves the plant on its last command (as a real actuator
-# would be), a stalled plant slips its clock while the bench's setpoints keep to the wall clock.
-realtime_limits:
-  rms_error_nm: "<= 0.15"
-  max_error_nm: "<= 2.5"
 # Mutants (bench mutants) this profile cannot catch, reviewed: every other mutant must FAIL here.
 mutant_exemptions:
   - mutant: tau_max_one_third

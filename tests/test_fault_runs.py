@@ -219,7 +219,7 @@ def test_bad_setpoints_counted_never_fault(tmp_path, fault):
     before = [p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t < t_f]
     after = max(p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV)
     assert after - (before[-1] if before else 0) >= n_inj
-    assert outcome.report.metrics["rejected_frames"] >= n_inj
+    assert outcome.report.metrics["bad_frames"] >= n_inj
     _check_torque(rec, prof.controller.tau_max)
 
 
@@ -262,7 +262,7 @@ def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     # the bench run recovered: valid, indexed, judged again from the recording alone
     p = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(rr.recovered), "--json"],
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode in (0, 1), p.stderr
+    assert p.returncode in (0, 1, 4), p.stderr  # PASS, FAIL or INVALID (the rig did not keep real time)
 
 
 class _Lines(threading.Thread):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
@@ -41,6 +42,7 @@ def drive(
     first_session: Annotated[int | None, typer.Option(
         help="first session value to grant, 1..65535 (default: random, as a real driver after boot; "
              "fixed for deterministic lockstep runs)")] = None,
+    stats_json: Annotated[Path | None, typer.Option(help="write the loop's counters and stalls here at exit")] = None,
 ) -> None:
     """Run the motor driver: RES-CLF QP torque control on encoder frames and setpoints from the bus.
 
@@ -81,6 +83,8 @@ def drive(
                 stats = run_driver(bus, core, lambda: bool(stop), spin=spin)
         finally:
             write_run_log(bus, fault_log)
+    if stats_json is not None:
+        stats_json.write_text(json.dumps(stats.as_dict()))
     if verbose:
         echo_err(f"motor-driver: stopped; {stats.commands} commands, {core.rejected_frames} frames rejected")
 

@@ -46,12 +46,14 @@ from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
-from bench.report.judge import TIMING_EVENT, Report, judge_and_close
-from bench.procutil import NoGC
+from bench.recording.amend import add_metrics
+from bench.report.judge import TIMING_EVENT, Report, judge_recording
+from bench.procutil import NoGC, Stall
+from bench.runner import rigtime
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
-from bench.runner.timing import traffic_figures
+from bench.runner.timing import traffic_from_counts
 from bench.session import BenchFrames
 from bench.sim.offline import recording_metadata
 from bench.transport import Bus, BusConfig, open_bus
@@ -107,6 +109,18 @@ class RunOutcome:
     report: Report | None
     timing: dict[str, Any] = field(default_factory=dict)
     aborted: str | None = None
+    #: the abort was a driver watchdog that a stall of the rig tripped (then INVALID, not ABORTED)
+    aborted_by_stall: bool = False
+    #: seconds from the end of the setpoint stream to the recording being finished (before judging)
+    finished_s: float | None = None
+
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``FAIL``, ``INVALID`` (the rig did not keep real time) or ``ABORTED`` (it did
+        not complete: Ctrl-C, a child died, a node went silent, a driver fault of its own)."""
+        if self.aborted:
+            return "INVALID" if self.aborted_by_stall else "ABORTED"
+        return self.report.verdict if self.report is not None else "ABORTED"
 
 
 class _Session:
@@ -142,6 +156,10 @@ class _Session:
         self._next_flush = 0.0
         self.flush_period_s: float | None = None
         self.live: Any = None  # a bench.live.LiveView when the run is watched live
+        self.t_profile_mono: float | None = None  # time.monotonic() of the profile's setpoint 0
+        self.t_stream_end_mono: float | None = None
+        self.bench_stalls: list[Stall] = []  # setpoints sent more than a setpoint period late
+        self.driver_fault: tuple[float, str] | None = None  # (time.monotonic(), code) first FAULT heard
 
     def send(self, frame: tuple[int, bytes]) -> None:
         """Record what is queued, then send and record the frame: the recording's order is the
@@ -222,6 +240,8 @@ class _Session:
                     return
                 self._last_hb[node] = time.monotonic()
                 key = (hb.state, hb.fault_code)
+                if node == self.node_id and hb.state == "FAULT" and self.driver_fault is None:
+                    self.driver_fault = (time.monotonic(), hb.fault_code)
                 if self._node_state.get(node) != key:
                     self._node_state[node] = key
                     kind = ("driver_state" if node == self.node_id else
@@ -287,7 +307,8 @@ def flush_recording(writer: RunWriter) -> None:
 
 
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
-                fault_files: dict[str, tuple[Path, Path]] | None = None) -> tuple[list[str], list[str]]:
+                fault_files: dict[str, tuple[Path, Path]] | None = None,
+                driver_stats_path: Path | None = None) -> tuple[list[str], list[str]]:
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
@@ -295,6 +316,8 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
               "--rate-hz", repr(profile.controller.rate_hz)]
     if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
         driver += ["--first-session", str(DriverConfig().first_session)]
+    if driver_stats_path is not None:
+        driver += ["--stats-json", str(driver_stats_path)]
     for node, args in (("plant", plant), ("driver", driver)):
         if fault_files and node in fault_files:
             ff, log = fault_files[node]
@@ -321,8 +344,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     profile_path = workdir / "profile.yaml"
     profile_path.write_text(yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
     stats_path = workdir / "plant_stats.json"
+    driver_stats_path = workdir / "driver_stats.json"
     children = Children(workdir)
-    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=True,
+    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=False,
                        capture=True)
     aborted: str | None = None
     t_run = [0, 0]
@@ -345,7 +369,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             s.flush_period_s = FLUSH_PERIOD_S
         if not opts.attach:
             fault_files = faultwire.fault_files(profile, workdir, codec)
-            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
+            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
+                                                  driver_stats_path)
             children.start("motor-driver", driver_args)
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
@@ -359,6 +384,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
         t_run[0] = time.time_ns()
+        writer.count_traffic = True
         s.watch_silence = not opts.attach
         t = profile.timeouts
         s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
@@ -368,6 +394,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             else:
                 _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
+        writer.count_traffic = False
         s.watch_silence = False
         send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
     except KeyboardInterrupt:
@@ -391,14 +418,27 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             live.close()
     merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
+    rig = rigtime.collect(stats_path, driver_stats_path, s, writer) if opts.mode == "realtime" else None
     shutil.rmtree(workdir, ignore_errors=True)  # child stderr was quoted in any abort message
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
+    if rig is not None:
+        timing.update(rig.timing)
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
+        invalid = None
+        if rig is not None and not aborted.startswith("interrupted"):
+            invalid = rigtime.stall_behind_abort(aborted, s, rig, profile)
+        if invalid is not None:
+            writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
     writer.event(t_run[1], TIMING_EVENT, **timing)
-    report = judge_and_close(writer, meta, attachments, png=opts.png)
-    return RunOutcome(Path(opts.output), report, timing, aborted)
+    writer.close()  # the recording is finished now, whatever the judge makes of it
+    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
+    finished_s = time.monotonic() - end if end is not None else None
+    report = judge_recording(opts.output, png=opts.png)
+    add_metrics(opts.output, report.as_dict())
+    return RunOutcome(Path(opts.output), report, timing, aborted, invalid is not None if aborted else False,
+                      finished_s)
 
 
 def _with_hook(progress, hook, children: Children):
@@ -481,15 +521,19 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     period = bf.setpoint_period_ticks * bf.dt_s
     n_sp = int(math.ceil(profile.n_ticks / bf.setpoint_period_ticks))
     s.send(bf.setpoint(0))
+    t0 = s.t_profile_mono = time.monotonic()
     s.send(bf.control("ENABLE"))
-    t0 = time.monotonic()
     cpu0 = time.process_time()
     k = 1
     enabled_seen = False
+    stall_end = -math.inf
     while k < n_sp:
         now = time.monotonic()
         due = t0 + k * period
         if now >= due:
+            if now - due > period and due > stall_end:  # the bench itself did not keep its period
+                s.bench_stalls.append(Stall("bench", due, now - due))  # (once: not per setpoint caught up)
+                stall_end = now
             s.send(bf.setpoint(k))
             k += 1
             if progress is not None and k % 20 == 0:
@@ -517,6 +561,7 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
         if time.monotonic() >= end:
             s.send(bf.setpoint(n_sp - 1))
         s.drain()
+    s.t_stream_end_mono = time.monotonic()
     s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
@@ -581,8 +626,10 @@ def _timing(stats_path: Path, writer: RunWriter, t_run: list[int]) -> dict[str, 
     out: dict[str, Any] = {}
     try:
         plant = json.loads(stats_path.read_text())
-        out.update({k: v for k, v in plant.items() if isinstance(v, (int, float)) and k != "mode"})
+        skip = ("mode", "rejected_frames", "bad_frames", "stale_commands", "first_measured_tick")
+        out.update({k: v for k, v in plant.items() if isinstance(v, (int, float)) and k not in skip})
     except (OSError, ValueError):
         pass
-    out.update(traffic_figures(writer.kept_frames or [], t_run[0], t_run[1]))
+    writer.count_traffic = False
+    out.update(traffic_from_counts(writer.traffic, (t_run[1] - t_run[0]) * 1e-9))
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
