@@ -220,15 +220,21 @@ def test_attach_to_a_driver_already_on_the_bus(tmp_path):
                                "--parent-pid", str(os.getpid())])]
     try:
         out = tmp_path / "attached.mcap"
-        outcome = run_on_bus(prof, RunOptions(bus=cfg, output=out, attach=True, startup_timeout_s=60))
+        for attempt in range(3):  # a run the host broke real time in says so (INVALID): only that is rerun
+            outcome = run_on_bus(prof, RunOptions(bus=cfg, output=out, attach=True, startup_timeout_s=60))
+            if outcome.verdict != "INVALID":
+                break
+            assert outcome.report.invalid_reason, outcome.report.as_dict()
     finally:
         for p in procs:
             p.terminate()
             p.wait(timeout=30)
-    assert outcome.aborted is None
     assert [p.returncode for p in procs] == [0, 0]  # both stopped cleanly on SIGTERM (no crash, no kill)
     rec = read_recording(out)
     assert rec.run["mode"] == "attached"
+    if outcome.verdict == "INVALID":
+        pytest.skip(f"the host broke real time in 3 attached runs: {outcome.report.invalid_reason}")
+    assert outcome.aborted is None
     assert outcome.report.metrics["samples"] > 0.9 * prof.n_ticks
     # the attached driver really tracked the step (untracked, |error| would be 5 N m for 90 % of the run)
     assert outcome.report.metrics["rms_error_nm"] < 1.5

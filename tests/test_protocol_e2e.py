@@ -132,17 +132,19 @@ def test_plain_receiver_a_stray_frame_never_moves_the_reference():
     assert rx.last_counter == 1
 
 
-def test_plain_receiver_crc_error_and_stale_leave_state_untouched():
+def test_plain_receiver_crc_error_leaves_state_untouched_and_stale_frames_keep_the_sequence():
     rx = CODEC.e2e_receiver("EncoderFeedback", max_age_s=0.001)
     assert rx.check(_enc(4), 0.0) is Verdict.OK
     bad = bytearray(_enc(5))
     bad[3] ^= 0x10
     assert rx.check(bytes(bad), 0.0) is Verdict.CRC_ERROR
     assert rx.check(_enc(5)[:7], 0.0) is Verdict.CRC_ERROR  # wrong length
-    assert rx.check(_enc(5), now_s=10.0, received_s=9.99) is Verdict.STALE
     assert rx.last_counter == 4
-    assert rx.check(_enc(5), now_s=10.0, received_s=10.0) is Verdict.OK
-    assert rx.check(_enc(6), now_s=10.0) is Verdict.OK  # no receive time: not judged stale
+    # a receiver descheduled for a while: four genuine frames too old to use, then fresh ones again
+    assert [rx.check(_enc(c), now_s=10.0, received_s=9.99) for c in (5, 6, 7, 8)] == [Verdict.STALE] * 4
+    assert rx.last_counter == 8  # stale frames are the genuine stream: the next fresh one is in sequence
+    assert rx.check(_enc(9), now_s=10.0, received_s=10.0) is Verdict.OK
+    assert rx.check(_enc(10), now_s=10.0) is Verdict.OK  # no receive time: not judged stale
     rx.reset()
     assert rx.check(_enc(9), 11.0, 11.0) is Verdict.OK
 
@@ -195,12 +197,13 @@ def test_extended_receiver_resynchronises_forward_only():
     assert rx.last_freshness == 31
 
 
-def test_stale_extended_frame_does_not_move():
+def test_stale_extended_frames_keep_the_sequence():
     rx = CODEC.e2e_receiver("TorqueSetpoint", session=S, max_age_s=0.001)
     assert rx.check(_sp(0), 10.0, 10.0) is Verdict.OK
-    assert rx.check(_sp(1), 10.0, 9.0) is Verdict.STALE
-    assert rx.last_freshness == 0
-    assert rx.check(_sp(2), 10.0, 10.0) is Verdict.OK
+    assert [rx.check(_sp(fv), 10.0, 9.0) for fv in (1, 2, 3)] == [Verdict.STALE] * 3
+    assert rx.last_freshness == 3
+    assert rx.check(_sp(4), 10.0, 10.0) is Verdict.OK
+    assert rx.check(_sp(2), 10.0, 10.0) is not Verdict.OK  # a replay of a stale one: still refused
 
 
 def test_crc_delta_keeps_a_changed_frame_valid_in_its_unknown_context():

@@ -181,7 +181,10 @@ class E2EReceiver:
     """Receiver side E2E check of one message stream (one message for one node, in one session).
 
     ``check(data, now_s, received_s=None) -> Verdict``. The rule that makes it safe: **a refused
-    frame never moves the receiver's sequence reference**; only an OK frame does.
+    frame never moves the receiver's sequence reference**; only an OK frame does, and a STALE one: it
+    is the genuine next frame of the stream, refused only because it waited too long to be used (a
+    receiver descheduled for a while must not then also refuse the first fresh frames as out of
+    sequence).
 
     Plain streams (4 freshness bits; context freshness byte 0):
 
@@ -189,7 +192,7 @@ class E2EReceiver:
     2. no reference yet (new receiver or ``reset()``): OK unless stale; it becomes the reference;
     3. delta = (counter - reference) mod 16: 0 -> REPEATED; 1..max_delta -> STALE if
        ``now_s - received_s > max_age_s``, else OK (``delta - 1`` frames counted ``lost``);
-       above max_delta -> WRONG_SEQUENCE. As in AUTOSAR P02, a receiver that lost the sequence
+       above max_delta -> WRONG_SEQUENCE (a STALE frame still becomes the reference). As in AUTOSAR P02, a receiver that lost the sequence
        resynchronises only on consecutive frames: a wrong-sequence frame becomes a *candidate*, and the
        next genuine frame 1..max_delta after the candidate is accepted and becomes the reference.
 
@@ -288,10 +291,8 @@ class E2EReceiver:
         counter = data[1] & 0x0F
         last = self._last
         if last is None:
-            if self._stale(now_s, received_s):
-                return Verdict.STALE
             self._last = counter
-            return Verdict.OK
+            return Verdict.STALE if self._stale(now_s, received_s) else Verdict.OK
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
             return Verdict.REPEATED
@@ -301,12 +302,10 @@ class E2EReceiver:
                 self._pending = counter
                 return Verdict.WRONG_SEQUENCE
             delta = 1  # resynchronised on two consecutive frames: nothing known about what was lost
-        if self._stale(now_s, received_s):
-            return Verdict.STALE
         self._last = counter
         self._pending = None
         self.lost += delta - 1
-        return Verdict.OK
+        return Verdict.STALE if self._stale(now_s, received_s) else Verdict.OK
 
     def _classify_extended(self, data: bytes, now_s: float, received_s: float | None) -> Verdict:
         counter = data[1] & 0x0F
@@ -315,24 +314,20 @@ class E2EReceiver:
         step = (counter - last) % COUNTER_MODULO or COUNTER_MODULO
         fv = last + step
         if step <= self.max_delta and self._crc_ok(data, fv):
-            if self._stale(now_s, received_s):
-                return Verdict.STALE
             self._last = fv
             self._pending = None
             self.lost += step - 1
-            return Verdict.OK
+            return Verdict.STALE if self._stale(now_s, received_s) else Verdict.OK
         if step == COUNTER_MODULO and last >= 0 and self._crc_ok(data, last):
             return Verdict.REPEATED
         pending = self._pending
         if pending is not None:
             pstep = (counter - pending) % COUNTER_MODULO or COUNTER_MODULO
             if pstep <= self.max_delta and self._crc_ok(data, pending + pstep):
-                if self._stale(now_s, received_s):
-                    return Verdict.STALE
                 self.lost += pending + pstep - last - 2
                 self._last = pending + pstep
                 self._pending = None
-                return Verdict.OK
+                return Verdict.STALE if self._stale(now_s, received_s) else Verdict.OK
         cand = fv
         while cand <= last + RESYNC_WINDOW:
             if cand > last + self.max_delta and self._crc_ok(data, cand):
