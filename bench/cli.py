@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from bench.cli_progress import progress_bar
 from bench.cli_common import (
     EXIT_ABORTED,
     EXIT_FAIL,
@@ -126,7 +127,9 @@ def run(
     attempts: list[dict] = []
     for i in range(retries + 1):
         out = first if i == 0 else first.with_name(f"{first.stem}.retry{i}{first.suffix}")
-        outcome = run_on_bus(prof, dataclasses.replace(base, output=out), progress=_progress_printer() if is_tty() and not as_json else None)
+        label = f"{prof.name} {mode}" + (f" (attempt {i + 1})" if i else "")
+        with progress_bar(label, enabled=not as_json and prof.duration_s >= 2.0) as bar:
+            outcome = run_on_bus(prof, dataclasses.replace(base, output=out), progress=bar)
         reason = outcome.report.invalid_reason if outcome.report is not None else None
         attempts.append({"recording": str(out), "verdict": outcome.verdict, "invalid_reason": reason})
         if outcome.verdict != "INVALID":
@@ -148,19 +151,6 @@ def run(
         typer.echo(json.dumps(body, indent=2, sort_keys=True))
         raise typer.Exit(verdict_exit_code(report.verdict))
     raise typer.Exit(_emit_report(report, out, as_json))
-
-
-def _progress_printer():
-    import sys
-
-    def show(frac: float) -> None:
-        bar = "#" * int(frac * 40)
-        sys.stderr.write(f"\r[{bar:<40}] {100 * frac:5.1f} %")
-        if frac >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show
 
 
 @app.command()
@@ -195,7 +185,8 @@ def paper(output: Annotated[Path, typer.Option("--output", "-o", help="directory
     """Reproduce the paper's Fig. 2-5, Theorem 1 and the feedforward comparison (PNGs and a JSON table)."""
     from bench import paper as paper_mod
 
-    result = paper_mod.reproduce(output, quick=quick)
+    with progress_bar("reproducing the paper (Fig. 2-5, Theorem 1, feedforward)", enabled=not as_json, total=None):
+        result = paper_mod.reproduce(output, quick=quick)
     typer.echo(json.dumps(result, indent=2) if as_json else paper_mod.main_table_text(result))
 
 
@@ -226,8 +217,21 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
 
     from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
 
-    rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
-                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
+    from bench.faults.matrix import select
+
+    n_rows = len(select(only))  # one progress call per row (its repeats pooled)
+    with progress_bar("fault matrix", enabled=not as_json, total=n_rows) as bar:
+        done = [0]
+
+        def row_done(msg: str) -> None:
+            done[0] += 1
+            if is_tty():
+                bar(done[0], msg.split(":")[0])
+            else:
+                print(msg, file=sys.stderr, flush=True)
+
+        rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
+                          progress=None if as_json else row_done)
     typer.echo(rows_json(rows) if as_json else format_table(rows))
     raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
 
