@@ -22,6 +22,7 @@ from typing import Any
 
 from bench.errors import ConfigError, ProtocolError, TransportError
 from bench.protocol import Codec
+from bench.recording.writer import EVENT_SCHEMA as _EVENT_SCHEMA
 
 __all__ = ["DEFAULT_ADDRESS", "LAYOUT_PATH", "LIVE_TOPIC", "LiveView", "layout_json", "parse_address"]
 
@@ -46,8 +47,6 @@ _LIVE_SCHEMA = {
         "driver_state": {"type": "string"},
     },
 }
-_EVENT_SCHEMA = {"title": "BenchEvent", "type": "object", "properties": {"kind": {"type": "string"}},
-                 "additionalProperties": True}
 
 
 def parse_address(text: str | None) -> tuple[str, int]:

@@ -6,7 +6,6 @@ where it matters, against a DriverCore), inside its window only. Nothing sleeps 
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import pytest
@@ -19,25 +18,9 @@ from bench.transport import host_local_channel, open_bus, resolve_bus_config
 
 CODEC = Codec.load()
 SESSION = 0x5EA1
-_chan = itertools.count()
 
 
-class FakeClock:
-    def __init__(self, t: float = 0.0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
-@pytest.fixture
-def buses():
-    ch = f"attacks-{next(_chan)}"
-    tx = open_bus(resolve_bus_config("virtual", ch))
-    rx = open_bus(resolve_bus_config("virtual", ch))
-    yield tx, rx
-    tx.close()
-    rx.close()
+from test_faults_bus import FakeClock, buses  # noqa: F401 - the fixture, shared with the frame-fault tests
 
 
 def drain(rx):

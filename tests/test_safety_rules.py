@@ -16,7 +16,7 @@ from bench.errors import ConfigError
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
 from plant_emulator.core import PlantConfig, PlantCore
-from test_driver_core import DT, Bench, command_of
+from test_driver_core import DT, Bench, command_of, enabled_bench
 
 CODEC = Codec.load()
 ID_SP = CODEC.frame_id("TorqueSetpoint", 1)
@@ -24,12 +24,7 @@ ID_PAR = CODEC.frame_id("ParamSet", 1)
 
 
 def enabled(tau_d: float = 5.0, t: float = 0.0, config: DriverConfig | None = None) -> Bench:
-    b = Bench(config)
-    b.sp(t, tau_d)
-    b.enc(t)
-    b.ctl(t, "ENABLE")
-    assert b.d.state == ENABLED
-    return b
+    return enabled_bench(t, tau_d, config)
 
 
 # ------------------------------------------------------------------ 1. a stray frame must not drop an ESTOP

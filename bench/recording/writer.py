@@ -48,7 +48,7 @@ _RAW_SCHEMA = {
         "data": {"type": "string", "description": "payload, hex"},
     },
 }
-_EVENT_SCHEMA = {
+EVENT_SCHEMA = {
     "title": "BenchEvent",
     "type": "object",
     "properties": {"kind": {"type": "string"}},
@@ -135,7 +135,7 @@ class RunWriter:
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="sea-bench")
         self._raw_ch = self._channel(RAW_TOPIC, _RAW_SCHEMA)
-        self._event_ch = self._channel(EVENTS_TOPIC, _EVENT_SCHEMA)
+        self._event_ch = self._channel(EVENTS_TOPIC, EVENT_SCHEMA)
         self._metrics_ch = self._channel(METRICS_TOPIC, _METRICS_SCHEMA)
         self._decoded: dict[str, int] = {}
         self._seq = 0
