@@ -15,6 +15,7 @@ from typing import Any, Optional, Union
 from bench.driver.core import MAX_TIMEOUT_S
 from bench.driver.core import PARAMS as DRIVER_PARAMS
 from bench.profiles._fields import Ctx, Obj, join
+from plant_emulator.models import WeightedLinkParams
 from bench.profiles.signals import Signal, check_signal_range, parse_signal, signal_to_dict
 
 # Upper bound of controller.tau_max: the MotorCommand / TorqueSetpoint frames' range [N m].
@@ -69,18 +70,22 @@ class Encoders:
     seed: int = 0
 
 
+#: the rig's physical defaults live in one place: the plant's model parameters
+_PHYS = WeightedLinkParams()
+
+
 @dataclass(frozen=True, slots=True)
 class Rig:
     kind: str = "locked"
-    J_kgm2: float = 0.025
-    b_nms: float = 1.0
-    k_nm_per_rad: float = 300.0
-    link_mass_kg: float = 4.536
-    link_length_m: float = 0.3048
-    link_inertia_kgm2: float = 0.0
-    joint_damping_nms: float = 0.05
-    joint_coulomb_nm: float = 0.0
-    gravity_mps2: float = 9.80665
+    J_kgm2: float = _PHYS.J_kgm2
+    b_nms: float = _PHYS.b_nms
+    k_nm_per_rad: float = _PHYS.k_nm_per_rad
+    link_mass_kg: float = _PHYS.link_mass_kg
+    link_length_m: float = _PHYS.link_length_m
+    link_inertia_kgm2: float = _PHYS.link_inertia_kgm2
+    joint_damping_nms: float = _PHYS.joint_damping_nms
+    joint_coulomb_nm: float = _PHYS.joint_coulomb_nm
+    gravity_mps2: float = _PHYS.gravity_mps2
     substeps: int = 4
     initial_spring_torque_nm: float = 0.0
     #: the actuator's own physical torque limit [N m] (the emulator clamps and counts commands beyond it)
