@@ -65,6 +65,8 @@ class BenchFrames:
         self._ctl = FrameCounter()
         self._ctl.next()  # Seq 0 is the OPEN_SESSION request's
         self._par = FrameCounter()
+        #: what the TorqueSetpoint frame can carry, from the DBC (the signal is clipped to it)
+        self.setpoint_limits = setpoint_limits(self.codec)
         self.setpoint_period_ticks = self.profile.setpoint_decimation
         self.dt_s = self.profile.controller.dt_s
         self._signal = self.profile.setpoint.signal
@@ -104,13 +106,19 @@ class BenchFrames:
         """tau_d and its derivatives for setpoint k (time k * setpoint period), clipped to the frame's range."""
         t = k * self.setpoint_period_ticks * self.dt_s
         tau, dot, ddot = self._signal.evaluate(t)
-        return (_clip(tau, 32.767), _clip(dot, 1310.71), _clip(ddot, 131071.0))
+        lt, ld, ldd = self.setpoint_limits
+        return (_clip(tau, lt), _clip(dot, ld), _clip(ddot, ldd))
 
     def setpoint(self, k: int) -> tuple[int, bytes]:
         """The TorqueSetpoint frame of setpoint k."""
         tau, dot, ddot = self.setpoint_value(k)
         return frames.torque_setpoint(self.codec, tau, dot, ddot, self._sp.next(), node_id=self.driver_node_id,
                                       session=self.session)
+
+
+def setpoint_limits(codec: Codec) -> tuple[float, float, float]:
+    """The magnitudes TauD, TauDDot and TauDDdot can carry in a TorqueSetpoint frame (from the DBC)."""
+    return tuple(codec.symmetric_limit("TorqueSetpoint", s) for s in ("TauD", "TauDDot", "TauDDdot"))  # type: ignore[return-value]
 
 
 def _clip(v: float, lim: float) -> float:

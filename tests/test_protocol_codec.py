@@ -456,3 +456,16 @@ def test_node_id_mapping():
     assert CODEC.frame_id("Heartbeat", CODEC.node_ids["BENCH"]) == 0x70F
     assert CODEC.frame_id("Heartbeat", CODEC.node_ids["PLANT"]) == 0x70E
     assert CODEC.frame_id("Heartbeat") == 0x701
+
+
+# ------------------------------------------------------------------ wire-layout helpers (from the DBC)
+def test_split_id_ranges_and_field_reader_come_from_the_dbc():
+    assert CODEC.split_id(CODEC.frame_id("Heartbeat", 14)) == (CODEC.spec("Heartbeat").message_class, 14)
+    assert CODEC.signal_range("MotorCommand", "TauM") == (-32.768, 32.767)
+    assert CODEC.symmetric_limit("TorqueSetpoint", "TauDDot") == pytest.approx(1310.71)
+    read_echo = CODEC.field_reader("MotorCommand", "EchoSeq")
+    for seq in (0, 1, 0x1234, 0xFFFF):
+        _fid, data = frames.motor_command(CODEC, -1.5, seq, 3)
+        assert read_echo(data) == seq == frames.parse_motor_command(CODEC, data).echo_seq
+    with pytest.raises(ProtocolError, match="unsigned integer"):
+        CODEC.field_reader("MotorCommand", "TauM")

@@ -206,6 +206,7 @@ class DriverCore:
         # the largest command the MotorCommand frame can carry without exceeding tau_max once rounded
         res = self.codec.spec("MotorCommand").by_name["TauM"].resolution
         self._tau_limit = math.floor(c.tau_max / res + 1e-9) * res
+        self._tau_s_range = self.codec.signal_range("DriverTelemetry", "TauS")
         self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
         rx = getattr(self, "rx", None)
         if rx is None:  # receivers live as long as the driver: their counts are "since start"
@@ -331,7 +332,8 @@ class DriverCore:
         self._telemetry_count += 1
         if self._telemetry_count >= c.telemetry_decimation:
             self._telemetry_count = 0
-            tau_s = max(-32.768, min(32.767, c.k_nm_per_rad * theta))
+            lo, hi = self._tau_s_range
+            tau_s = max(lo, min(hi, c.k_nm_per_rad * theta))
             v = res.V if res.V < _FLOAT32_MAX else _FLOAT32_MAX
             out.append(frames.driver_telemetry(self.codec, tau_s, tau_m, v, node_id=self.node_id))
         return out

@@ -434,8 +434,8 @@ def _judge(sc: Scenario, rr: _RunResult, prof: Any) -> _Judged:
                 bad_acks += 1
                 if sc.kind == "param":
                     break  # acks after the refused one answer genuine frames
-        elif fid >> 4 == hb_class and genuine:
-            node = fid & 0xF
+        elif codec.split_id(fid)[0] == hb_class and genuine:
+            node = codec.split_id(fid)[1]
             hb = frames.parse_heartbeat(codec, data)
             hb_last_t[node] = t
             if node in rej_last:

@@ -383,6 +383,33 @@ class Codec:
     def data_id(self, name: str) -> int | None:
         return self.spec(name).e2e_data_id
 
+    @staticmethod
+    def split_id(arbitration_id: int) -> tuple[int, int]:
+        """``(message class, node id)`` of an 11-bit arbitration id (the DBC's ID structure)."""
+        return arbitration_id >> _NODE_BITS, arbitration_id & _NODE_MASK
+
+    def signal_range(self, name: str, signal: str) -> tuple[float, float]:
+        """The physical ``(minimum, maximum)`` of a signal, from the DBC."""
+        sg = self._signal(self.spec(name), signal)
+        if sg.minimum is None or sg.maximum is None:
+            raise ProtocolError(f"{name}.{signal}: the DBC gives it no range")
+        return float(sg.minimum), float(sg.maximum)
+
+    def field_reader(self, name: str, signal: str) -> Callable[[bytes], int]:
+        """A fast reader of one unsigned integer signal's raw value from a payload (e.g. a MotorCommand's
+        EchoSeq on the recorder's hot path): the bit layout comes from the DBC, no scaling, no checks."""
+        sg = self._signal(self.spec(name), signal)
+        if sg.is_signed or sg.is_float or sg.scale != 1 or sg.offset != 0:
+            raise ProtocolError(f"{name}.{signal}: field_reader is for unsigned integer signals")
+        start, mask = sg.start, (1 << sg.length) - 1
+        from_bytes = int.from_bytes
+        return lambda data: (from_bytes(data, "little") >> start) & mask
+
+    def symmetric_limit(self, name: str, signal: str) -> float:
+        """The largest magnitude a signal carries in both directions (e.g. 32.767 N m for TauD)."""
+        lo, hi = self.signal_range(name, signal)
+        return min(-lo, hi)
+
     def choices(self, name: str, signal: str) -> dict[int, str]:
         return dict(self._signal(self.spec(name), signal).choices)
 

@@ -145,6 +145,7 @@ class _Session:
         self._ack_id = codec.frame_id("ParamAck", node_id)
         self._grant_id = codec.frame_id("SessionGrant", node_id)
         self._cmd_id = codec.frame_id("MotorCommand", node_id)
+        self._echo_seq = codec.field_reader("MotorCommand", "EchoSeq")
         self._next_child_check = 0.0
         self._plant_node = codec.node_ids["PLANT"]
         self._node_state: dict[int, tuple[str, str]] = {}
@@ -228,11 +229,11 @@ class _Session:
             self.ticks_since_start += self._streaming
         elif fid == self._cmd_id:
             if len(data) == 8 and self.codec.check_e2e("MotorCommand", data, self.node_id):
-                self.last_cmd_seq = data[4] | (data[5] << 8)
+                self.last_cmd_seq = self._echo_seq(data)
                 self.commands += 1
-        elif fid >> 4 == self._hb_class:
-            if self.codec.check_e2e("Heartbeat", data, fid & 0xF):
-                node = fid & 0xF
+        elif (ids := self.codec.split_id(fid))[0] == self._hb_class:
+            node = ids[1]
+            if self.codec.check_e2e("Heartbeat", data, node):
                 try:
                     hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
                 except ProtocolError:  # valid CRC, content outside the DBC: recorded, counted, not used

@@ -73,7 +73,7 @@ from bench.report import judge as _judge
 from bench.report.judge import Report, judge_metrics
 from bench.report.metrics import compute_metrics
 from bench.report.series import RunSeries, tau_d_in_effect
-from bench.session import BenchFrames, driver_params
+from bench.session import BenchFrames, driver_params, setpoint_limits
 from plant_emulator.disturbances import DisturbanceSet
 from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
@@ -416,9 +416,10 @@ def _stream(codec: Codec, p: Profile, sp: np.ndarray, transform: SetpointTransfo
         raise ConfigError("a setpoint transform must deliver setpoint 0 (it defines the run's t = 0)",
                           field="setpoint_streams")
     fid = codec.frame_id("TorqueSetpoint", 1)
+    limits = setpoint_limits(codec)
     for k in range(sent.shape[0]):  # what the frame carries (clipped to its range, quantized by the codec)
         _fid, data = frames.torque_setpoint(codec, *(float(np.clip(v, -lim, lim)) for v, lim in
-                                                      zip(sent[k], (32.767, 1310.71, 131071.0))), 0)
+                                                      zip(sent[k], limits)), 0)
         d = codec.decode(fid, data).signals
         sent[k] = (d["TauD"], d["TauDDot"], float(d["TauDDdot"]))
     last = np.maximum.accumulate(np.where(received, np.arange(received.size), 0))
