@@ -89,6 +89,7 @@ def run(
     port: PortOpt = None,
     attach: Annotated[bool, typer.Option("--attach", help="start no children: run against the driver already on the bus")] = False,
     node_id: Annotated[int, typer.Option(help="driver node id")] = 1,
+    driver_exe: Annotated[Path | None, typer.Option(help="run this executable as the motor-driver child (e.g. firmware/build/sea-driver)")] = None,
     output: OutOpt = None,
     as_json: JsonOpt = False,
     png: PngOpt = None,
@@ -101,7 +102,8 @@ def run(
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     out = output or default_output(prof, "attached" if attach else mode)
-    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png)
+    opts = RunOptions(bus=cfg, output=out, mode=mode, attach=attach, driver_node_id=node_id, png=png,
+                      driver_exe=driver_exe)
     if not as_json:
         echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
     outcome = run_on_bus(prof, opts, progress=_progress_printer() if is_tty() and not as_json else None)

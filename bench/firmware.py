@@ -48,13 +48,15 @@ def build(target: str = "sea-driver") -> Path:
 
 
 _lib: ctypes.CDLL | None = None
+#: load this shared library instead of building firmware/build/libsea_core.so (tests of broken builds)
+BUILD_LIB_OVERRIDE: str | None = None
 
 
 def load_lib() -> ctypes.CDLL:
     """The core as a shared library (built on first use)."""
     global _lib
     if _lib is None:
-        lib = ctypes.CDLL(str(build("lib")))
+        lib = ctypes.CDLL(BUILD_LIB_OVERRIDE or str(build("lib")))
         u16p, u8p = ctypes.POINTER(ctypes.c_uint16), ctypes.POINTER(ctypes.c_uint8)
         lib.sea_shim_sizeof.restype = ctypes.c_size_t
         lib.sea_shim_init.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_int]

@@ -58,13 +58,13 @@ class Children:
     workdir: Path
     items: list[Child] = field(default_factory=list)
 
-    def start(self, name: str, args: list[str]) -> Child:
-        """Start ``python -m ...args`` as child ``name``."""
+    def start(self, name: str, args: list[str], program: str | None = None) -> Child:
+        """Start ``python ...args`` (or ``program ...args``, e.g. the C driver) as child ``name``."""
         err = self.workdir / f"{name}.stderr"
         with err.open("wb") as fh:
             # Own session: a terminal Ctrl-C reaches only the bench, which disables the driver before
             # it stops the children (PR_SET_PDEATHSIG still ties them to the bench).
-            proc = subprocess.Popen([sys.executable, *args, "--parent-pid", str(os.getpid())],
+            proc = subprocess.Popen([program or sys.executable, *args, "--parent-pid", str(os.getpid())],
                                     stdin=subprocess.DEVNULL, stdout=fh, stderr=fh, start_new_session=True)
         child = Child(name, proc, err)
         self.items.append(child)

@@ -85,6 +85,8 @@ class RunOptions:
     #: children busy-poll the bus and are pinned to their own CPUs (see README, "Timing")
     spin: str = "both"  # which children busy-poll: none, plant, driver, both (see README, Timing)
     pin_cpus: bool = True
+    #: run this executable as the motor-driver child (e.g. firmware/build/sea-driver) instead of bench.driver
+    driver_exe: Path | None = None
     #: called as hook(fraction_done, {child name: pid}) while streaming (fault injection, tests)
     hook: Callable[[float, dict[str, int]], None] | None = None
 
@@ -284,7 +286,7 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
-    driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
+    driver = [*([] if opts.driver_exe else ["-m", "bench.driver"]), *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
     if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
         driver += ["--first-session", str(DriverConfig().first_session)]
@@ -308,6 +310,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
                progress: Callable[[float], None] | None = None) -> RunOutcome:
     """Run ``profile`` over ``opts.bus`` and judge it. Never leaves a child running."""
     codec = codec or Codec.load()
+    if opts.driver_exe and not opts.attach and faultwire.faults_for_node(profile.faults, "driver"):
+        raise ConfigError(f"{opts.driver_exe} has no fault injector: this profile's driver-side faults need the "
+                          "Python motor-driver", field="--driver-exe")
     meta, attachments = recording_metadata(profile, codec, mode="attached" if opts.attach else opts.mode,
                                            transport=opts.bus.describe())
     workdir = make_workdir()
@@ -333,7 +338,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if not opts.attach:
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
-            children.start("motor-driver", driver_args)
+            children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
             if pf:

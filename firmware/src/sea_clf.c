@@ -108,6 +108,9 @@ void sea_clf_solve(const sea_clf_t *c, float theta_delta, float theta_delta_dot,
         r->tau_qp = 0.0f;
         r->saturated = 0;
     }
+#ifdef SEA_MUTANT_TAU_SCALE /* a deliberately broken build (tests show they reject it) */
+    r->tau_m *= SEA_MUTANT_TAU_SCALE;
+#endif
     r->V = v;
     r->psi0 = psi0;
     r->psi1 = psi1;

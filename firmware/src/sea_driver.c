@@ -436,7 +436,11 @@ static void on_control(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_
     if (m.command == SEA_BENCH_DRIVER_CONTROL_COMMAND_ESTOP_CHOICE
         || m.command == SEA_BENCH_DRIVER_CONTROL_COMMAND_DISABLE_CHOICE) {
         /* rule 1: less energy is honoured whenever genuine for this node, this session or none */
-        if (m.session != 0 && m.session != d->session) {
+        if ((m.session != 0 && m.session != d->session)
+#ifdef SEA_MUTANT_STOP_NEEDS_SEQ /* deliberately broken build: a stop must be in sequence */
+            || m.seq <= d->ctl_seq
+#endif
+        ) {
             d->control_rejected++;
             return;
         }
@@ -452,7 +456,11 @@ static void on_control(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_
         heartbeat(d, now, out);
         return;
     }
+#ifdef SEA_MUTANT_REPLAY /* deliberately broken build: a replayed ENABLE of this session is taken */
+    if (d->session == 0 || m.session != d->session) {
+#else
     if (d->session == 0 || m.session != d->session || m.seq <= d->ctl_seq) {
+#endif
         /* rule 3: another session's frame, or one this session already sent: never raises energy */
         d->control_rejected++;
         event(d, now, "control_refused", m.command, (int32_t)m.seq);
@@ -463,7 +471,9 @@ static void on_control(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_
         if (d->state == SEA_DISABLED) {
             d->state = SEA_ENABLED;
             if (!setpoint_fresh(d, now)) { /* rule 7: zero torque until a setpoint arrives */
+#ifndef SEA_MUTANT_RESUME_OLD_SETPOINT /* deliberately broken build: ENABLE resumes an old tau_d */
                 d->has_sp = 0;
+#endif
                 d->last_sp_ns = now;
                 d->has_last_sp = 1;
             }

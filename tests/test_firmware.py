@@ -1,0 +1,171 @@
+"""The C reference driver (firmware/, issue 11), tested by the bench like any real driver.
+
+Builds it itself (``make -C firmware``); every test here skips with the reason when there is no C
+compiler or make. The slow tests run real processes on the host-local bus.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from bench import firmware as fw
+from bench.control import ResClfQp
+from bench.profiles import load_profile
+from bench.protocol import Codec, frames
+from bench.runner.run import RunOptions, run_on_bus
+from bench.sim.offline import simulate
+from bench.transport import host_local_channel, open_bus, resolve_bus_config
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = sorted(p.stem for p in (ROOT / "profiles").glob("*.yaml"))
+CODEC = Codec.load()
+F32_EPS = 2.0 ** -24
+
+
+def _built(target: str) -> Path:
+    try:
+        return fw.build(target)
+    except fw.FirmwareUnavailable as exc:
+        pytest.skip(str(exc))
+
+
+def _mutant(tmp_path: Path, name: str, define: str, lib: bool = False) -> Path:
+    """A deliberately broken build of the firmware (one -D flag)."""
+    _built("lib")
+    src = ["src/sea_clf.c", "src/sea_e2e.c", "src/sea_driver.c", "gen/sea_bench.c"]
+    out = tmp_path / name
+    extra = ["-fPIC", "-shared", "test/shim.c"] if lib else ["src/sea_app.c", "linux/main.c", "linux/msgpack_can.c"]
+    subprocess.run([fw.compiler(), "-std=c99", "-O2", f"-D{define}", "-Iinclude", "-Igen", "-Ilinux", "-o", str(out),
+                    *src, *extra, "-lm"], cwd=fw.FIRMWARE, check=True, capture_output=True)
+    return out
+
+
+# ------------------------------------------------------------------ codec generated from the DBC
+def test_checked_in_codec_is_what_cantools_generates_from_the_dbc(tmp_path):
+    """The DBC stays the one source: regenerating firmware/gen must give the checked-in files."""
+    r = subprocess.run([sys.executable, str(ROOT / "firmware/tools/gen_codec.py"), "--check"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_codec_check_fails_on_a_stale_file(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gen_codec", ROOT / "firmware/tools/gen_codec.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    stale = tmp_path / "gen"
+    gen.generate(stale)
+    h = stale / "sea_protocol.h"
+    h.write_text(h.read_text().replace("SEA_TORQUE_SETPOINT_E2E_FRESHNESS_BITS 12u", "SEA_TORQUE_SETPOINT_E2E_FRESHNESS_BITS 4u"))
+    monkeypatch.setattr(gen, "GEN", stale)
+    monkeypatch.setattr(sys, "argv", ["gen_codec.py", "--check"])
+    assert gen.main() == 1
+
+
+# ------------------------------------------------------------------ controller: C (float32) == Python (float64)
+def _bound(qp: ResClfQp, th, thd, tau_d, dot, ddot) -> tuple[float, float]:
+    """Float32 rounding bound of tau_qp: 64 eps32 (sum of |terms of psi0| / |psi1| + |tau_qp|), and of psi0."""
+    k = qp.k
+    e = k * th - tau_d
+    ed = k * thd - dot
+    a = qp._p11 * e + qp._p12 * ed
+    c = qp._p12 * e + qp._p22 * ed
+    v = abs(e * a) + abs(ed * c) + abs(qp._p11 * e * e) + abs(qp._p22 * ed * ed)
+    s0 = abs(2 * a * ed) + qp._ge * v + abs(2 * c) * (abs(qp._kjb * thd) + abs(qp._kj * k * th) + abs(ddot))
+    psi1 = abs(2 * c * qp._kj)
+    return 64 * F32_EPS * s0, (64 * F32_EPS * s0 / psi1 if psi1 else math.inf)
+
+
+def test_c_controller_equals_python_within_float32_rounding():
+    """2000 random states (seeded), 5 random controllers. Bound on |tau_m(C) - tau_m(Py)|: the effect on the
+    float64 controller of a 4 eps32 relative error of e and e_dot (their cancellation, k th - tau_d), times 2,
+    plus 64 eps32 (S/|psi1| + |tau_qp|), S the sum of the magnitudes of psi0's terms (rounding of a float32
+    psi0, amplified by the division); flags equal unless psi0 is within its own rounding of 0. The bound is
+    tight: a 0.1 % gain error (a broken controller) exceeds it on > 90 % of the unsaturated states."""
+    _built("lib")
+    rng = np.random.default_rng(11)
+    checked = caught = moving = 0
+    for _ in range(5):
+        J, b, k = rng.uniform(0.01, 0.1), rng.uniform(0.2, 3), rng.uniform(100, 600)
+        eps_inv, tau_max = rng.uniform(300, 1500), rng.uniform(5, 32)
+        q = (1.0, 0.0, 1.0) if checked == 0 else (rng.uniform(0.2, 5), rng.uniform(-0.3, 0.3), rng.uniform(0.2, 5))
+        qp = ResClfQp(J, b, k, 1 / eps_inv, tau_max, Q=None if q == (1.0, 0.0, 1.0) else [[q[0], q[1]], [q[1], q[2]]])
+        for _ in range(400):
+            wide = rng.random() < 0.5  # wide: mostly saturated; narrow: near the setpoint, unsaturated
+            tau_d, dot, ddot = (float(np.float32(x)) for x in (rng.uniform(-30, 30), rng.normal(0, 200 if wide else 5),
+                                                                rng.normal(0, 2e4 if wide else 50)))
+            th = float(np.float32((tau_d + rng.normal(0, 10 if wide else 0.01)) / k))
+            thd = float(np.float32((dot + rng.normal(0, 300 if wide else 1)) / k))
+            py = qp.solve(th, thd, tau_d, dot, ddot)
+            c = fw.c_clf(J, b, k, 1 / eps_inv, tau_max, q, th, thd, tau_d, dot, ddot)
+            psi0_tol, tau_tol = _bound(qp, th, thd, tau_d, dot, ddot)
+            # float32 rounding of e = k th - tau_d and e_dot (cancellation) acts as an input error:
+            # its effect is measured on the float64 controller at the corners of that error box
+            de, dde = 4 * F32_EPS * (abs(k * th) + abs(tau_d)), 4 * F32_EPS * (abs(k * thd) + abs(dot))
+            corners = max(abs(qp.solve(th, thd, tau_d + sa * de, dot + sb * dde, ddot).tau_m - py.tau_m)
+                          for sa in (-1, 1) for sb in (-1, 1))
+            tol = 2 * corners + tau_tol + 64 * F32_EPS * abs(py.tau_qp)
+            if abs(py.psi0) > psi0_tol:
+                assert c.active == py.active
+            assert abs(c.tau_m - py.tau_m) <= tol, (th, thd, tau_d, dot, ddot, c, py, tol)
+            assert abs(c.tau_m) <= tau_max * (1 + F32_EPS)
+            checked += 1
+            if py.tau_m != 0.0 and not py.saturated:
+                moving += 1
+                caught += abs(0.999 * py.tau_m - py.tau_m) > tol
+    assert checked == 2000 and moving > 200
+    assert caught > 0.9 * moving, f"bound too loose: a 0.1 % error passes on {moving - caught} of {moving} states"
+
+
+# ------------------------------------------------------------------ frame-level rules: the Python tests, against C
+_C_EXEMPT = {
+    # the C driver's default timeouts are float32 (0.005 s is 4.99999989e-3 s, as after a ParamSet); it
+    # faults on the same tick as the Python driver, but the test's bound reads the float32 value back
+    "test_driver_core.py::test_setpoint_timeout_faults_via_on_frame":
+        "bound computed from the float32 default timeout (same fault tick as Python)",
+}
+
+
+def _run_frame_tests(env_extra: dict[str, str] | None = None, tests: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]))
+    env.update(env_extra or {})
+    args = [sys.executable, "-m", "pytest", "-q", "-p", "c_core_plugin", "-p", "no:cacheprovider",
+            *(tests or ("tests/test_safety_rules.py", "tests/test_driver_core.py"))]
+    for t in _C_EXEMPT:
+        args += ["--deselect", f"tests/{t}"]
+    return subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_safety_rules_and_driver_core_tests_pass_against_the_c_core():
+    """Every frame-level test of the Python driver (tests/test_safety_rules.py: each safety rule as the
+    attack it closes; tests/test_driver_core.py: state machine, watchdogs, params, lockstep, feedforward)
+    run unchanged against the C core through ctypes (exemptions in _C_EXEMPT, with their reason)."""
+    _built("lib")
+    r = _run_frame_tests()
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert " passed" in r.stdout and "failed" not in r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("define, test", [
+    ("SEA_MUTANT_REPLAY", "tests/test_safety_rules.py::test_a_replayed_enable_or_clear_fault_of_this_session_is_refused"),
+    ("SEA_MUTANT_STOP_NEEDS_SEQ", "tests/test_safety_rules.py::test_estop_after_a_stray_genuine_frame_with_another_counter_is_honoured"),
+    ("SEA_MUTANT_RESUME_OLD_SETPOINT",
+     "tests/test_safety_rules.py::test_enable_long_after_the_last_setpoint_commands_zero_then_faults"),
+])
+def test_the_frame_tests_reject_a_broken_c_core(tmp_path, define, test):
+    """The same tests fail on a C core built with one rule broken (-D flag in the sources)."""
+    lib = _mutant(tmp_path, "libmutant.so", define, lib=True)
+    r = _run_frame_tests({"SEA_CORE_LIB": str(lib)}, (test,))
+    assert r.returncode != 0 and "failed" in r.stdout, r.stdout[-2000:]
