@@ -169,3 +169,137 @@ def test_the_frame_tests_reject_a_broken_c_core(tmp_path, define, test):
     lib = _mutant(tmp_path, "libmutant.so", define, lib=True)
     r = _run_frame_tests({"SEA_CORE_LIB": str(lib)}, (test,))
     assert r.returncode != 0 and "failed" in r.stdout, r.stdout[-2000:]
+
+
+# ------------------------------------------------------------------ the bench drives it like any real driver
+RMS_TOLERANCE = 0.02  # lockstep with the C driver vs the Python driver (offline == lockstep): |d rms| / rms
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", PROFILES)
+def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name):
+    """Every shipped profile, lockstep on the host-local bus with sea-driver as the driver child, against
+    the Python driver's run of it (the offline simulator: the same computation as its lockstep run). The
+    commands travel in 1 mN m steps, so float32 rarely moves one; within 2 % on rms error, same verdict."""
+    exe = _built("sea-driver")
+    prof = load_profile(name)
+    py = simulate(prof, tmp_path / "py.mcap").report
+    bus = resolve_bus_config()
+    c = run_on_bus(prof, RunOptions(bus=bus, output=tmp_path / "c.mcap", mode="lockstep", driver_exe=exe,
+                                    startup_timeout_s=60))
+    assert c.aborted is None
+    m_py, m_c = py.metrics, c.report.metrics
+    assert m_c["samples"] == m_py["samples"]
+    assert abs(m_c["rms_error_nm"] - m_py["rms_error_nm"]) <= RMS_TOLERANCE * m_py["rms_error_nm"]
+    assert c.report.passed == py.passed
+    assert m_c["torque_limit_violations"] == 0 and m_c["rejected_frames"] == 0
+
+
+@pytest.mark.slow
+def test_lockstep_rejects_a_mistuned_c_driver(tmp_path):
+    """The same comparison fails on a C driver whose torque is 20 % low (-DSEA_MUTANT_TAU_SCALE=0.8f)."""
+    exe = _mutant(tmp_path, "sea-driver-mutant", "SEA_MUTANT_TAU_SCALE=0.8f")
+    prof = load_profile("step")
+    py = simulate(prof, tmp_path / "py.mcap").report
+    c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "c.mcap", mode="lockstep",
+                                    driver_exe=exe, startup_timeout_s=60))
+    assert c.aborted is None
+    assert abs(c.report.metrics["rms_error_nm"] - py.metrics["rms_error_nm"]) > RMS_TOLERANCE * py.metrics["rms_error_nm"]
+
+
+@pytest.mark.slow
+def test_attach_to_a_c_driver_started_alone(tmp_path):
+    """sea-driver and plant-emulator started on their own; `bench run --attach` finds the C driver by its
+    heartbeat, opens a session, configures it, runs and judges it."""
+    exe = _built("sea-driver")
+    overrides = ["duration_s=0.5", "timeouts.encoder_s=0.5", "timeouts.setpoint_s=0.5", "timeouts.command_s=0.5"]
+    prof = load_profile("step", overrides)
+    cfg = resolve_bus_config()
+    sets = [a for o in overrides for a in ("--set", o)]
+    procs = [subprocess.Popen([str(exe), *cfg.cli_args(), "--parent-pid", str(os.getpid())]),
+             subprocess.Popen([sys.executable, "-m", "plant_emulator", "step", *sets, *cfg.cli_args(),
+                               "--parent-pid", str(os.getpid())])]
+    try:
+        # the rig is up before the bench attaches (the C driver is up in ms, the Python plant in ~1 s; an
+        # attached bench waits only for the driver)
+        _wait_heartbeats(cfg, {CODEC.frame_id("Heartbeat", 1), CODEC.frame_id("Heartbeat", CODEC.node_ids["PLANT"])})
+        outcome = run_on_bus(prof, RunOptions(bus=cfg, output=tmp_path / "a.mcap", attach=True, startup_timeout_s=60))
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=30)
+    assert outcome.aborted is None, outcome.aborted
+    m = outcome.report.metrics
+    assert m["samples"] > 0.9 * prof.n_ticks, str(sorted(m.items()))
+    assert m["rms_error_nm"] < 1.5, str(sorted(m.items()))  # untracked: |error| 5 N m for 90 % of the run
+    assert procs[0].returncode == 0  # SIGTERM: a clean stop (last heartbeat sent)
+
+
+def _wait_heartbeats(cfg, ids: set[int], timeout_s: float = 60.0) -> None:
+    with open_bus(cfg) as bus:
+        deadline = time.monotonic() + timeout_s
+        while ids and time.monotonic() < deadline:
+            fr = bus.recv(0.5)
+            if fr is not None:
+                ids.discard(fr.arbitration_id)
+    if ids:
+        pytest.fail(f"no heartbeat from {sorted(ids)} within {timeout_s:g} s")
+
+
+def _send_datagram(dest: str, port: int, fid: int, data: bytes) -> None:
+    blob = msgpack.packb({"timestamp": time.time(), "arbitration_id": fid, "is_extended_id": False,
+                          "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": len(data),
+                          "data": data, "is_fd": False, "bitrate_switch": False, "error_state_indicator": False},
+                         use_bin_type=True)
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
+        s.sendto(blob, (dest, port))
+
+
+@pytest.mark.slow
+def test_c_driver_hears_only_its_group_not_unicast_to_its_port():
+    """Safety rule 5 against sea-driver: an OPEN_SESSION sent by unicast to ::1 on the bus port is
+    dropped (no SessionGrant); the same frame sent to the group is answered."""
+    exe = _built("sea-driver")
+    group, port = host_local_channel()
+    cfg = resolve_bus_config(channel=group, port=port)
+    grant_id = CODEC.frame_id("SessionGrant", 1)
+    proc = subprocess.Popen([str(exe), *cfg.cli_args(), "--parent-pid", str(os.getpid())])
+    try:
+        with open_bus(cfg) as bus:
+            _wait_heartbeats(cfg, {CODEC.frame_id("Heartbeat", 1)})
+
+            def grants_after(dest: str, tag: int) -> list:
+                _send_datagram(dest, port, *frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=tag))
+                seen, until = [], time.monotonic() + 0.5
+                while time.monotonic() < until:
+                    fr = bus.recv(0.05)
+                    if fr is not None and fr.arbitration_id == grant_id:
+                        seen.append(frames.parse_session_grant(CODEC, fr.data))
+                return [g for g in seen if g.request_tag == tag]
+
+            assert grants_after("::1", 41) == []
+            assert len(grants_after(group, 42)) == 1
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_c_driver_refuses_a_group_that_reaches_the_lan():
+    exe = _built("sea-driver")
+    r = subprocess.run([str(exe), "-c", "ff02::1:5ea", "--port", "43210"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "outside ff11::/16" in r.stderr and len(r.stderr.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_sanitized_build_runs_a_fuzz_and_a_lockstep_run_without_a_report(tmp_path):
+    """-fsanitize=address,undefined (-fno-sanitize-recover: any report aborts): 100k seeded random frames
+    through the frame handler, then a lockstep run with the sanitized driver as the child."""
+    fuzz = _built("san-fuzz")
+    r = subprocess.run([str(fuzz), "100000", "11"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
+    prof = load_profile("step", ["duration_s=0.1"])
+    c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "san.mcap", mode="lockstep",
+                                    driver_exe=fw.BUILD / "san" / "sea-driver", startup_timeout_s=60))
+    assert c.aborted is None and c.report.metrics["samples"] == prof.n_ticks

@@ -467,9 +467,17 @@ int main(int argc, char **argv)
         snprintf(msg, sizeof msg, "bus error: %s", strerror(errno));
         die(msg);
     }
-    if (g_verbose)
+    if (g_verbose) {
         fprintf(stderr, "sea-driver: stopped; %u commands, %u frames rejected\n", (unsigned)drv.commands,
                 (unsigned)sea_driver_rejected(&drv));
+        fprintf(stderr, "sea-driver: encoder rx crc/rep/seq/stale %u/%u/%u/%u, setpoint rx %u/%u/%u/%u, bad seq %u, "
+                "control %u, param %u, invalid setpoints %u, late cycles %u\n",
+                (unsigned)drv.rx_enc.counts[1], (unsigned)drv.rx_enc.counts[2], (unsigned)drv.rx_enc.counts[3],
+                (unsigned)drv.rx_enc.counts[4], (unsigned)drv.rx_sp.counts[1], (unsigned)drv.rx_sp.counts[2],
+                (unsigned)drv.rx_sp.counts[3], (unsigned)drv.rx_sp.counts[4], (unsigned)drv.bad_sequence,
+                (unsigned)drv.control_rejected, (unsigned)drv.param_rejected, (unsigned)drv.invalid_setpoints,
+                (unsigned)drv.late_cycles);
+    }
     close(g_sock);
     return 0;
 }
