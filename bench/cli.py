@@ -182,6 +182,7 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
            only: Annotated[list[str] | None, typer.Option("--only", help="run only this fault class (repeatable)")] = None,
            repeat: Annotated[int, typer.Option(help="runs per fault class (times pooled for p50/max)")] = 1,
            duration_s: Annotated[float, typer.Option(help="duration of each run, s")] = 1.0,
+           driver_exe: Annotated[Path | None, typer.Option(help="motor-driver child of every run (e.g. firmware/build/sea-driver)")] = None,
            set_: SetOpt = None, as_json: JsonOpt = False) -> None:
     """Fault matrix: every fault class against the realtime loop (one short `bench run` each), as a table.
 
@@ -192,7 +193,8 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
     from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
 
     rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
-                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)))
+                      progress=None if as_json else (lambda m: print(m, file=sys.stderr, flush=True)),
+                      driver_exe=driver_exe)
     typer.echo(rows_json(rows) if as_json else format_table(rows))
     raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
 

@@ -303,3 +303,40 @@ def test_sanitized_build_runs_a_fuzz_and_a_lockstep_run_without_a_report(tmp_pat
     c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "san.mcap", mode="lockstep",
                                     driver_exe=fw.BUILD / "san" / "sea-driver", startup_timeout_s=60))
     assert c.aborted is None and c.report.metrics["samples"] == prof.n_ticks
+
+
+@pytest.mark.slow
+@pytest.mark.vcan
+def test_lockstep_on_vcan0_with_the_c_driver(tmp_path):
+    """SocketCAN (raw CAN FD socket) port: a lockstep run on vcan0 (CI: inside ../shared/vcan-vm)."""
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no vcan0 on this host (CI runs these inside ../shared/vcan-vm)")
+    exe = _built("sea-driver")
+    prof = load_profile("step", ["duration_s=0.1"])
+    py = simulate(prof, tmp_path / "py.mcap").report
+    c = run_on_bus(prof, RunOptions(bus=resolve_bus_config("socketcan", "vcan0"), output=tmp_path / "c.mcap",
+                                    mode="lockstep", driver_exe=exe, startup_timeout_s=300, reply_timeout_s=20))
+    assert c.aborted is None
+    assert abs(c.report.metrics["rms_error_nm"] - py.metrics["rms_error_nm"]) <= RMS_TOLERANCE * py.metrics["rms_error_nm"]
+
+
+@pytest.mark.slow
+def test_fault_matrix_rows_against_the_c_driver(tmp_path):
+    """`bench faults --driver-exe`: corrupt, replayed-counter and flooded setpoints, a killed driver: no
+    torque-limit violation, no bad frame used, recordings intact (the full matrix: see firmware/README.md)."""
+    from bench.faults.matrix import run_matrix
+
+    exe = _built("sea-driver")
+    rows = run_matrix("step", only=["corrupt_setpoint_bad_crc", "corrupt_setpoint_stale_counter", "flood",
+                                    "sigkill_driver"], duration_s=0.5, workdir=tmp_path, driver_exe=exe)
+    assert len(rows) == 4
+    for r in rows:
+        assert (r.torque_limit_violations, r.bad_frames_used, r.recording_intact) == (0, 0, True), r
+
+
+def test_driver_side_faults_are_refused_with_the_c_driver(tmp_path):
+    """The C driver has no send-path injector: a profile with driver-side faults is refused up front."""
+    exe = _built("sea-driver")
+    prof = load_profile("step", ['faults=[{"type": "drop", "node": "driver", "message": "MotorCommand", "t_start_s": 0.1}]'])
+    with pytest.raises(Exception, match="no fault injector"):
+        run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "x.mcap", mode="lockstep", driver_exe=exe))

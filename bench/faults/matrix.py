@@ -168,8 +168,12 @@ def _profile_yaml(profile: str, overrides: Sequence[str], faults: Sequence[dict[
     return load_profile(str(path))  # validates the faults too
 
 
+#: extra `bench run` options of every fault run (run_matrix(driver_exe=...): --driver-exe PATH)
+_RUN_EXTRA: list[str] = []
+
+
 def _bench_cmd(yaml_path: Path, out: Path, extra: Sequence[str] = ()) -> list[str]:
-    return [sys.executable, "-m", "bench.cli", "run", str(yaml_path), "-o", str(out), "--json", *extra]
+    return [sys.executable, "-m", "bench.cli", "run", str(yaml_path), "-o", str(out), "--json", *_RUN_EXTRA, *extra]
 
 
 @dataclass
@@ -474,11 +478,16 @@ def select(only: Sequence[str] | None) -> tuple[Scenario, ...]:
 
 def run_matrix(profile: str = "step", *, only: Sequence[str] | None = None, repeat: int = 1,
                duration_s: float = 1.0, overrides: Sequence[str] = (), workdir: Path | None = None,
-               progress: Callable[[str], None] | None = None) -> list[MatrixRow]:
-    """Run the selected fault classes (``repeat`` times each); one :class:`MatrixRow` per class."""
+               progress: Callable[[str], None] | None = None, driver_exe: Path | None = None) -> list[MatrixRow]:
+    """Run the selected fault classes (``repeat`` times each); one :class:`MatrixRow` per class.
+    ``driver_exe``: the motor-driver child of every run (e.g. the C driver); classes that inject on the
+    driver's own send path need the Python driver's injector and are left out."""
     if repeat < 1:
         raise ConfigError("repeat must be >= 1", field="--repeat")
     scenarios = select(only)
+    _RUN_EXTRA[:] = ["--driver-exe", str(driver_exe)] if driver_exe else []
+    if driver_exe:
+        scenarios = [sc for sc in scenarios if not any(f.get("node") == "driver" for f in sc.faults)]
     wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="sea-faults-"))
     wd.mkdir(parents=True, exist_ok=True)
     ov = [f"duration_s={duration_s!r}", *overrides]
