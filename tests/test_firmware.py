@@ -340,3 +340,32 @@ def test_driver_side_faults_are_refused_with_the_c_driver(tmp_path):
     prof = load_profile("step", ['faults=[{"type": "drop", "node": "driver", "message": "MotorCommand", "t_start_s": 0.1}]'])
     with pytest.raises(Exception, match="no fault injector"):
         run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "x.mcap", mode="lockstep", driver_exe=exe))
+
+
+_FORBIDDEN = ("malloc", "_malloc_r", "calloc", "realloc", "free", "_free_r", "_sbrk", "_sbrk_r", "printf",
+              "_printf_r", "sprintf", "snprintf", "vfprintf", "_vfprintf_r", "puts", "fopen", "fwrite", "fputs",
+              "__sfp", "_fflush_r")
+
+
+def arm_link_report(elf: Path) -> tuple[dict[str, int], list[str]]:
+    """(text/data/bss sizes, forbidden library symbols linked in) of the Cortex-M4F image."""
+    size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True).stdout
+    text, data, bss = (int(x) for x in size.splitlines()[1].split()[:3])
+    nm = subprocess.run(["arm-none-eabi-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    syms = {line.split()[-1] for line in nm.splitlines() if line.strip()}
+    return {"text": text, "data": data, "bss": bss}, sorted(s for s in _FORBIDDEN if s in syms)
+
+
+def test_core_cross_compiles_for_cortex_m4f_without_malloc_printf_or_stdio():
+    """The core alone (with a do-nothing HAL) for -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard,
+    linked against newlib: no allocator, no printf, no stdio in the image."""
+    import shutil
+
+    if shutil.which("arm-none-eabi-gcc") is None:
+        pytest.skip("no arm-none-eabi-gcc (Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi; "
+                    ".ci/run installs it when it can)")
+    r = subprocess.run(["make", "-s", "-C", str(fw.FIRMWARE), "arm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    sizes, bad = arm_link_report(fw.BUILD / "arm" / "sea_core.elf")
+    assert bad == []
+    assert sizes["text"] < 64 * 1024 and sizes["bss"] < 4096
