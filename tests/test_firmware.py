@@ -293,12 +293,19 @@ def test_c_driver_refuses_a_group_that_reaches_the_lan():
 
 @pytest.mark.slow
 def test_sanitized_build_runs_a_fuzz_and_a_lockstep_run_without_a_report(tmp_path):
-    """-fsanitize=address,undefined (-fno-sanitize-recover: any report aborts): 100k seeded random frames
-    through the frame handler, then a lockstep run with the sanitized driver as the child."""
+    """-fsanitize=address,undefined (-fno-sanitize-recover: any report aborts): 100k seeded frames through
+    the frame handler (a quarter genuine bench/plant frames, a quarter of those with one bit flipped,
+    replays, random bytes on random IDs and lengths, random time steps), checking on every MotorCommand
+    that |TauM| <= the limit and that outside ENABLED it is 0 with Enabled=0; then a lockstep run with
+    the sanitized driver as the child."""
     fuzz = _built("san-fuzz")
     r = subprocess.run([str(fuzz), "100000", "11"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
+    import re
+
+    m = re.search(r"\((\d+) enabled, (\d+) with torque\)", r.stdout)
+    assert m and int(m.group(2)) > 1000, r.stdout  # the fuzz reached the control path, not just the CRC check
     prof = load_profile("step", ["duration_s=0.1"])
     c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "san.mcap", mode="lockstep",
                                     driver_exe=fw.BUILD / "san" / "sea-driver", startup_timeout_s=60))
