@@ -44,7 +44,8 @@ def _mutant(tmp_path: Path, name: str, define: str, lib: bool = False) -> Path:
     _built("lib")
     src = ["src/sea_clf.c", "src/sea_e2e.c", "src/sea_driver.c", "gen/sea_bench.c"]
     out = tmp_path / name
-    extra = ["-fPIC", "-shared", "test/shim.c"] if lib else ["src/sea_app.c", "linux/main.c", "linux/msgpack_can.c"]
+    extra = (["-fPIC", "-shared", "test/shim.c"] if lib is True else ["test/fuzz_frames.c"] if lib == "fuzz"
+             else ["src/sea_app.c", "linux/main.c", "linux/msgpack_can.c"])
     subprocess.run([fw.compiler(), "-std=c99", "-O2", f"-D{define}", "-Iinclude", "-Igen", "-Ilinux", "-o", str(out),
                     *src, *extra, "-lm"], cwd=fw.FIRMWARE, check=True, capture_output=True)
     return out
@@ -376,3 +377,9 @@ def test_core_cross_compiles_for_cortex_m4f_without_malloc_printf_or_stdio():
     sizes, bad = arm_link_report(fw.BUILD / "arm" / "sea_core.elf")
     assert bad == []
     assert sizes["text"] < 64 * 1024 and sizes["bss"] < 4096
+
+
+def test_the_fuzz_invariants_reject_a_driver_that_commands_torque_when_not_enabled(tmp_path):
+    fuzz = _mutant(tmp_path, "fuzz-mutant", "SEA_MUTANT_TORQUE_WHEN_DISABLED", lib="fuzz")
+    r = subprocess.run([str(fuzz), "100000", "11"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "while not ENABLED" in r.stderr

@@ -254,7 +254,11 @@ static void control(sea_driver_t *d, uint32_t motor, uint32_t joint, uint16_t se
         tau_m = 0.0f;
         active = saturated = 0;
     } else {
+#ifdef SEA_MUTANT_TORQUE_WHEN_DISABLED /* deliberately broken build: torque outside ENABLED */
+        tau_m = res.tau_m;
+#else
         tau_m = enabled ? res.tau_m : 0.0f;
+#endif
         active = (uint8_t)(enabled && res.active);
         saturated = (uint8_t)(enabled && res.saturated);
     }
