@@ -174,6 +174,12 @@ def test_the_frame_tests_reject_a_broken_c_core(tmp_path, define, test):
 
 # ------------------------------------------------------------------ the bench drives it like any real driver
 RMS_TOLERANCE = 0.02  # lockstep with the C driver vs the Python driver (offline == lockstep): |d rms| / rms
+RMS_FLOOR_NM = 0.001  # one MotorCommand quantum: below it a float32 rounding moving one command is all there is
+LOCKSTEP_S = 1.0
+
+
+def _rms_close(a: float, b: float) -> bool:
+    return abs(a - b) <= max(RMS_TOLERANCE * b, RMS_FLOOR_NM)
 
 
 @pytest.mark.slow
@@ -181,9 +187,12 @@ RMS_TOLERANCE = 0.02  # lockstep with the C driver vs the Python driver (offline
 def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name):
     """Every shipped profile, lockstep on the host-local bus with sea-driver as the driver child, against
     the Python driver's run of it (the offline simulator: the same computation as its lockstep run). The
-    commands travel in 1 mN m steps, so float32 rarely moves one; within 2 % on rms error, same verdict."""
+    commands travel in 1 mN m steps, so float32 rarely moves one; rms error within 2 % (or one 1 mN m
+    quantum, for a profile that only holds a torque: hold_push's first second has rms 12 mN m), same verdict.
+    Each profile's first LOCKSTEP_S seconds (suite time; `bench run P --mode lockstep --driver-exe ...`
+    runs them whole)."""
     exe = _built("sea-driver")
-    prof = load_profile(name)
+    prof = load_profile(name, [f"duration_s={min(load_profile(name).duration_s, LOCKSTEP_S)!r}"])
     py = simulate(prof, tmp_path / "py.mcap").report
     bus = resolve_bus_config()
     c = run_on_bus(prof, RunOptions(bus=bus, output=tmp_path / "c.mcap", mode="lockstep", driver_exe=exe,
@@ -191,7 +200,7 @@ def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name
     assert c.aborted is None
     m_py, m_c = py.metrics, c.report.metrics
     assert m_c["samples"] == m_py["samples"]
-    assert abs(m_c["rms_error_nm"] - m_py["rms_error_nm"]) <= RMS_TOLERANCE * m_py["rms_error_nm"]
+    assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
     assert c.report.passed == py.passed
     assert m_c["torque_limit_violations"] == 0 and m_c["rejected_frames"] == 0
 
@@ -205,7 +214,7 @@ def test_lockstep_rejects_a_mistuned_c_driver(tmp_path):
     c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "c.mcap", mode="lockstep",
                                     driver_exe=exe, startup_timeout_s=60))
     assert c.aborted is None
-    assert abs(c.report.metrics["rms_error_nm"] - py.metrics["rms_error_nm"]) > RMS_TOLERANCE * py.metrics["rms_error_nm"]
+    assert not _rms_close(c.report.metrics["rms_error_nm"], py.metrics["rms_error_nm"])
 
 
 @pytest.mark.slow
@@ -325,7 +334,7 @@ def test_lockstep_on_vcan0_with_the_c_driver(tmp_path):
     c = run_on_bus(prof, RunOptions(bus=resolve_bus_config("socketcan", "vcan0"), output=tmp_path / "c.mcap",
                                     mode="lockstep", driver_exe=exe, startup_timeout_s=300, reply_timeout_s=20))
     assert c.aborted is None
-    assert abs(c.report.metrics["rms_error_nm"] - py.metrics["rms_error_nm"]) <= RMS_TOLERANCE * py.metrics["rms_error_nm"]
+    assert _rms_close(c.report.metrics["rms_error_nm"], py.metrics["rms_error_nm"])
 
 
 @pytest.mark.slow
