@@ -392,3 +392,94 @@ def test_the_fuzz_invariants_reject_a_driver_that_commands_torque_when_not_enabl
     fuzz = _mutant(tmp_path, "fuzz-mutant", "SEA_MUTANT_TORQUE_WHEN_DISABLED", lib="fuzz")
     r = subprocess.run([str(fuzz), "100000", "11"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 1 and "while not ENABLED" in r.stderr
+
+
+# ------------------------------------------------------------------ differential: C core == Python core, frame by frame
+def _mixed_stream(rng: np.random.Generator, n: int, b):
+    """(id, data, now_s, received_s) of a bench and a plant talking to driver 1, with replays, bit flips,
+    other nodes' frames, random bytes, parameter writes, stops and gaps longer than the watchdogs.
+    ``b`` (a test_driver_core.Bench) builds the genuine frames; the caller moves it to granted sessions."""
+    t, sent = 0.0, []
+    for _ in range(n):
+        # jittered: with exact multiples of 0.2 ms a watchdog or heartbeat boundary is hit exactly, where the
+        # Python core's float seconds and the C core's integer nanoseconds round differently
+        t += float(rng.choice([2e-4, 2e-4, 2e-4, 1e-3, 3e-3, 0.03])) * float(rng.uniform(0.97, 1.03))
+        r = rng.random()
+        if r < 0.35:
+            f = b.enc_frame(theta=float(rng.normal(0, 0.02)))
+        elif r < 0.6:
+            f = b.sp_frame(float(rng.uniform(-32, 32)), float(rng.normal(0, 100)), float(rng.normal(0, 1e4)))
+        elif r < 0.72:
+            cmd = str(rng.choice(["ENABLE", "ENABLE", "DISABLE", "ESTOP", "CLEAR_FAULT", "NOP"]))
+            f = b.ctl_frame(cmd)
+        elif r < 0.76:
+            tag = int(rng.integers(1, 60000))
+            f = frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=tag)
+        elif r < 0.82:
+            name = str(rng.choice(["TAU_MAX", "EPS_INV", "FEEDFORWARD", "E2E_MAX_DELTA", "SETPOINT_TIMEOUT",
+                                   "ENCODER_TIMEOUT", "Q12", "LOCKSTEP_PERIOD", "COUNTS_PER_REV"]))
+            val = {"TAU_MAX": rng.uniform(0, 40), "EPS_INV": rng.uniform(0, 2000), "FEEDFORWARD": rng.integers(0, 2),
+                   "E2E_MAX_DELTA": rng.integers(0, 5), "SETPOINT_TIMEOUT": rng.uniform(0, 0.5),
+                   "ENCODER_TIMEOUT": rng.uniform(0, 0.5), "Q12": rng.uniform(-2, 2),
+                   "LOCKSTEP_PERIOD": rng.integers(0, 3), "COUNTS_PER_REV": 2 ** int(rng.integers(9, 20))}[name]
+            f = b.par_frame(name, float(val))
+        elif r < 0.9 and sent:
+            f = sent[int(rng.integers(0, len(sent)))]  # a replay of anything sent before
+        elif r < 0.95 and sent:
+            fid, data = sent[-1]
+            bit = int(rng.integers(0, 64))
+            f = (fid, bytes(x ^ (1 << (bit % 8)) if i == bit // 8 else x for i, x in enumerate(data)))
+        else:
+            f = (int(rng.choice([0x011, 0x031, 0x041, 0x601, 0x032, 0x042])), rng.bytes(int(rng.choice([8, 8, 4]))))
+        sent.append(f)
+        yield f[0], f[1], t, (None if rng.random() < 0.5 else t - float(rng.choice([0.0, 1e-4, 0.01])))
+
+
+@pytest.mark.parametrize("seed", [int(s) for s in os.environ.get("SEA_DIFF_SEEDS", "1,2,3").split(",")])
+def test_c_core_answers_every_frame_like_the_python_core(seed):
+    """6000 frames per seed into both cores: after every frame the same state, fault, session and
+    rejected count, and the same frames out, byte for byte, except the controller's float: TauM within
+    2 mN m + 0.1 % (float32 through the rate estimator's 1/dt and the CLF gains, over random parameters)
+    and V to float32 precision (Active/Saturated may differ where psi0 rounds across 0). SEA_DIFF_SEEDS=
+    4,5,... runs more seeds (seeds 1..40 checked while writing this)."""
+    from test_driver_core import Bench
+
+    from bench.driver.core import DriverConfig, DriverCore
+
+    _built("lib")
+    cfg = DriverConfig(setpoint_timeout_s=0.25, encoder_timeout_s=0.25)  # faults happen, but not on every gap
+    py, c = DriverCore(CODEC, cfg), fw.CDriverCore(CODEC, cfg)
+    rng = np.random.default_rng(seed)
+    id_cmd, id_tel = CODEC.frame_id("MotorCommand", 1), CODEC.frame_id("DriverTelemetry", 1)
+    grant = CODEC.frame_id("SessionGrant", 1)
+    bench = Bench(open_session=False)
+    stream = _mixed_stream(rng, 6000, bench)
+    n_cmd = n_torque = 0
+    for k, (fid, data, t, rx) in enumerate(stream):
+        a = py.poll(t) if k % 7 == 0 else []
+        b = c.poll(t) if k % 7 == 0 else []
+        a += py.on_frame(fid, data, t, rx)
+        b += c.on_frame(fid, data, t, rx)
+        where = f"frame {k} ({fid:#x} {data.hex()}) at {t:.4f}"
+        assert (c.state, c.fault_code, c.session, c.rejected_frames) == \
+               (py.state, py.fault_code, py.session, py.rejected_frames), where
+        assert [f for f, _ in b] == [f for f, _ in a], where
+        for (f, x), (_, y) in zip(a, b):
+            if f == id_cmd:
+                px, cy = frames.parse_motor_command(CODEC, x), frames.parse_motor_command(CODEC, y)
+                assert (cy.enabled, cy.echo_seq, cy.counter) == (px.enabled, px.echo_seq, px.counter), where
+                assert abs(cy.tau_m_nm - px.tau_m_nm) <= 0.002 + 1e-3 * abs(px.tau_m_nm), where
+                n_cmd += 1
+                n_torque += px.tau_m_nm != 0.0
+            elif f == id_tel:
+                px, cy = frames.parse_driver_telemetry(CODEC, x), frames.parse_driver_telemetry(CODEC, y)
+                assert abs(cy.tau_s_nm - px.tau_s_nm) <= 0.002 and abs(cy.tau_m_nm - px.tau_m_nm) <= 0.002, where
+                assert cy.v == pytest.approx(px.v, rel=1e-3, abs=1e-3), where
+            else:
+                assert y == x, where
+        for f, x in a:
+            if f == grant:  # the stream's bench follows the granted session (as the bench does)
+                bench.session = frames.parse_session_grant(CODEC, x).session
+                bench.c_sp = bench.c_par = 0
+                bench.c_ctl = 1
+    assert n_cmd > 200 and n_torque > 20, (n_cmd, n_torque)  # the stream reached ENABLED and the QP
