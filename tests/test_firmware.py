@@ -483,3 +483,61 @@ def test_c_core_answers_every_frame_like_the_python_core(seed):
                 bench.c_sp = bench.c_par = 0
                 bench.c_ctl = 1
     assert n_cmd > 200 and n_torque > 20, (n_cmd, n_torque)  # the stream reached ENABLED and the QP
+
+
+@pytest.mark.slow
+def test_safety_rule_attacks_over_the_bus_against_sea_driver():
+    """Rules 1, 3, 4 against the running C driver over the host-local bus: a stop of another session is
+    refused, a stop with no session and an old sequence number is honoured, replayed ENABLE/CLEAR_FAULT
+    and OPEN_SESSION frames of the session do not bring it back, a frame re-sent on node 2's ID is not
+    taken by node 2; a fresh CLEAR_FAULT of the session is (positive control)."""
+    exe = _built("sea-driver")
+    group, port = host_local_channel()
+    cfg = resolve_bus_config(channel=group, port=port)
+    hb_id, grant_id = CODEC.frame_id("Heartbeat", 1), CODEC.frame_id("SessionGrant", 1)
+    procs = [subprocess.Popen([str(exe), *cfg.cli_args(), "--node-id", str(n), "--parent-pid", str(os.getpid())])
+             for n in (1, 2)]
+    try:
+        _wait_heartbeats(cfg, {hb_id, CODEC.frame_id("Heartbeat", 2)})
+        with open_bus(cfg) as bus:
+            def exchange(frame, node: int = 1) -> list:
+                bus.send(*frame)
+                out, until = [], time.monotonic() + 0.3
+                while time.monotonic() < until:
+                    fr = bus.recv(0.05)
+                    if fr is not None and fr.arbitration_id & 0xF == node and fr.arbitration_id in (
+                            CODEC.frame_id("Heartbeat", node), CODEC.frame_id("SessionGrant", node)):
+                        out.append(fr)
+                return out
+
+            def state_after(frame, node: int = 1) -> str | None:
+                hbs = [frames.parse_heartbeat(CODEC, f.data) for f in exchange(frame, node)
+                       if f.arbitration_id == CODEC.frame_id("Heartbeat", node)]
+                return hbs[-1].state if hbs else None
+
+            open_req = frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=77)
+            g = [frames.parse_session_grant(CODEC, f.data) for f in exchange(open_req) if f.arbitration_id == grant_id]
+            assert len(g) == 1 and g[0].request_tag == 77
+            s = g[0].session
+            ctl = lambda cmd, seq, sess=s, node=1: frames.driver_control(CODEC, cmd, seq, node_id=node, session=sess)  # noqa: E731
+            for k, name in enumerate(("SETPOINT_TIMEOUT", "ENCODER_TIMEOUT")):  # no plant, no setpoints: 2 s
+                exchange(frames.param_set(CODEC, name, 2.0, k, node_id=1, session=s))
+            enable = ctl("ENABLE", 1)
+            assert state_after(enable) == "ENABLED"
+            assert state_after(ctl("ESTOP", 5, s ^ 0x0100)) == "ENABLED"  # another session's stop: refused
+            assert state_after(ctl("NOP", 2)) == "ENABLED"
+            assert state_after(ctl("ESTOP", 0, 0)) == "FAULT"  # no session, old sequence: honoured
+            clear = ctl("CLEAR_FAULT", 3)
+            assert state_after(clear) == "DISABLED"  # positive control: a fresh CLEAR_FAULT of the session
+            assert state_after(ctl("ESTOP", 0, 0)) == "FAULT"
+            for replay in (clear, enable, open_req):  # replays: never back to ENABLED
+                exchange(replay)
+            assert state_after(ctl("NOP", 4)) == "FAULT"
+            # node 1's frame re-sent on node 2's ID: the CRC binds the node id, node 2 does not take it
+            fid, data = frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=78)
+            assert [f for f in exchange((CODEC.frame_id("DriverControl", 2), data), node=2)
+                    if f.arbitration_id == CODEC.frame_id("SessionGrant", 2)] == []
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=30)
