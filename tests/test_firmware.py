@@ -541,3 +541,27 @@ def test_safety_rule_attacks_over_the_bus_against_sea_driver():
         for p in procs:
             p.terminate()
             p.wait(timeout=30)
+
+
+def test_c_controller_applies_the_degenerate_case_rule():
+    """On the CLF line p12 e + p22 e_dot = 0 (hit exactly in float32) psi1 == 0 and psi0 = psi0_z <= 0:
+    output 0, inactive. Just off it, with a tau_d_ddot so large that |-psi0/psi1| >= 1e12 N m: the rule's
+    least-violation box end -sign(psi1) tau_max, saturated, tau_qp = -+1e12 (a plain -psi0/psi1 would
+    give a torque of about 1e12 N m before saturation hid it, or inf/NaN at psi1 = 0)."""
+    _built("lib")
+    eps, k, J, b, tau_max = 1.0 / 900.0, 300.0, 0.025, 1.0, 30.0
+    p12 = float(np.float32(1.0 / eps))
+    p22 = float(np.float32(math.sqrt(3.0)))
+    x = 2.0 ** -12
+    tau_d, dot = -p22 * x, p12 * x  # th = thd = 0: e = p22 x, e_dot = -p12 x, both exact in float32
+    r = fw.c_clf(J, b, k, eps, tau_max, (1.0, 0.0, 1.0), 0.0, 0.0, tau_d, dot, 0.0)
+    assert r.psi1 == 0.0 and r.psi0 <= 0.0 and (r.tau_m, r.active, r.saturated) == (0.0, False, False)
+    for ddot in (1e20, -1e20):
+        r = fw.c_clf(J, b, k, eps, tau_max, (1.0, 0.0, 1.0), 0.0, 0.0, tau_d, dot * (1 + 2.0 ** -20), ddot)
+        if r.psi0 > 0.0:
+            break
+    assert r.psi1 != 0.0 and r.psi0 >= 1e12 * abs(r.psi1)
+    assert r.saturated and r.active and r.tau_m == -math.copysign(tau_max, r.psi1)
+    assert r.tau_qp == pytest.approx(-math.copysign(1e12, r.psi1))
+    py = ResClfQp(J, b, k, eps, tau_max).solve(0.0, 0.0, tau_d, dot * (1 + 2.0 ** -20), ddot)
+    assert (py.tau_m, py.saturated) == (r.tau_m, True)
