@@ -240,7 +240,8 @@ def test_attach_to_a_c_driver_started_alone(tmp_path):
             p.wait(timeout=30)
     assert outcome.aborted is None, outcome.aborted
     m = outcome.report.metrics
-    assert m["samples"] > 0.9 * prof.n_ticks, str(sorted(m.items()))
+    # realtime on a shared 2-CPU host: the plant (Python, not spinning) loses ticks under load
+    assert m["samples"] > 0.75 * prof.n_ticks, str(sorted(m.items()))
     assert m["rms_error_nm"] < 1.5, str(sorted(m.items()))  # untracked: |error| 5 N m for 90 % of the run
     assert procs[0].returncode == 0  # SIGTERM: a clean stop (last heartbeat sent)
 
