@@ -578,9 +578,7 @@ static void on_param(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_t 
     sea_frame_t *f;
     int32_t seq;
     uint8_t result;
-    const int known = 1;
     float echo;
-    (void)known;
     if (len != 8) {
         d->param_rejected++;
         return;
