@@ -566,3 +566,9 @@ def test_c_controller_applies_the_degenerate_case_rule():
     assert r.tau_qp == pytest.approx(-math.copysign(1e12, r.psi1))
     py = ResClfQp(J, b, k, eps, tau_max).solve(0.0, 0.0, tau_d, dot * (1 + 2.0 ** -20), ddot)
     assert (py.tau_m, py.saturated) == (r.tau_m, True)
+
+
+def test_a_missing_driver_exe_is_a_one_line_error():
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "step", "--mode", "lockstep", "--driver-exe",
+                        "/nonexistent/sea-driver"], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "not an executable file" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -97,6 +97,9 @@ class RunOptions:
             raise ConfigError(f"driver node id {self.driver_node_id} out of range 1..13", field="--node-id")
         if self.attach and self.mode != "realtime":
             raise ConfigError("--attach runs against a real driver: realtime only", field="--mode")
+        if self.driver_exe is not None and not (Path(self.driver_exe).is_file() and os.access(self.driver_exe, os.X_OK)):
+            raise ConfigError(f"{self.driver_exe} is not an executable file (make -C firmware builds "
+                              "firmware/build/sea-driver)", field="--driver-exe")
 
 
 @dataclass
