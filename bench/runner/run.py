@@ -342,6 +342,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files)
             children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
+            if opts.driver_exe:
+                writer.event(time.time_ns(), "driver_child", program=str(opts.driver_exe))
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
             if pf:
