@@ -98,6 +98,7 @@ def run(
     port: PortOpt = None,
     attach: Annotated[bool, typer.Option("--attach", help="start no children: run against the driver already on the bus")] = False,
     node_id: Annotated[int, typer.Option(help="driver node id")] = 1,
+    driver_exe: Annotated[Path | None, typer.Option(help="run this executable as the motor-driver child (e.g. firmware/build/sea-driver)")] = None,
     output: OutOpt = None,
     as_json: JsonOpt = False,
     png: PngOpt = None,
@@ -117,7 +118,7 @@ def run(
 
     live_addr = parse_address(live_at) if (live or live_at is not None) else None
     base = RunOptions(bus=cfg, output=first, mode=mode, attach=attach, driver_node_id=node_id, png=png,
-                      live=live_addr)
+                      live=live_addr, driver_exe=driver_exe)
     if not as_json:
         echo_err(f"bench: {prof.name} {mode} on {cfg.describe()} for {prof.duration_s:g} s")
     echo_err(f"bench: listen with: {cfg.listen_command()}")
@@ -208,6 +209,7 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
            only: Annotated[list[str] | None, typer.Option("--only", help="run only this fault class (repeatable)")] = None,
            repeat: Annotated[int, typer.Option(help="runs per fault class (times pooled for p50/max)")] = 1,
            duration_s: Annotated[float, typer.Option(help="duration of each run, s")] = 1.0,
+           driver_exe: Annotated[Path | None, typer.Option(help="motor-driver child of every run (e.g. firmware/build/sea-driver)")] = None,
            set_: SetOpt = None, as_json: JsonOpt = False) -> None:
     """Fault matrix: every fault class against the realtime loop (one short `bench run` each), as a table.
 
@@ -231,7 +233,7 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
                 print(msg, file=sys.stderr, flush=True)
 
         rows = run_matrix(profile, only=only, repeat=repeat, duration_s=duration_s, overrides=set_ or (),
-                          progress=None if as_json else row_done)
+                          progress=None if as_json else row_done, driver_exe=driver_exe)
     typer.echo(rows_json(rows) if as_json else format_table(rows))
     raise typer.Exit(EXIT_PASS if matrix_ok(rows) else EXIT_FAIL)
 

@@ -87,6 +87,8 @@ class RunOptions:
     #: children busy-poll the bus and are pinned to their own CPUs (see README, "Timing")
     spin: str = "both"  # which children busy-poll: none, plant, driver, both (see README, Timing)
     pin_cpus: bool = True
+    #: run this executable as the motor-driver child (e.g. firmware/build/sea-driver) instead of bench.driver
+    driver_exe: Path | None = None
     #: called as hook(fraction_done, {child name: pid}) while streaming (fault injection, tests)
     hook: Callable[[float, dict[str, int]], None] | None = None
     #: serve the run live over the Foxglove WebSocket protocol at (host, port) (see bench/live.py)
@@ -99,6 +101,9 @@ class RunOptions:
             raise ConfigError(f"driver node id {self.driver_node_id} out of range 1..13", field="--node-id")
         if self.attach and self.mode != "realtime":
             raise ConfigError("--attach runs against a real driver: realtime only", field="--mode")
+        if self.driver_exe is not None and not (Path(self.driver_exe).is_file() and os.access(self.driver_exe, os.X_OK)):
+            raise ConfigError(f"{self.driver_exe} is not an executable file (make -C firmware builds "
+                              "firmware/build/sea-driver)", field="--driver-exe")
 
 
 @dataclass
@@ -313,11 +318,11 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
-    driver = ["-m", "bench.driver", *bus_args, "--node-id", str(opts.driver_node_id),
+    driver = [*([] if opts.driver_exe else ["-m", "bench.driver"]), *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
     if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
         driver += ["--first-session", str(DriverConfig().first_session)]
-    if driver_stats_path is not None:
+    if driver_stats_path is not None and not opts.driver_exe:  # the C driver keeps no stall statistics
         driver += ["--stats-json", str(driver_stats_path)]
     for node, args in (("plant", plant), ("driver", driver)):
         if fault_files and node in fault_files:
@@ -339,6 +344,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
                progress: Callable[[float], None] | None = None) -> RunOutcome:
     """Run ``profile`` over ``opts.bus`` and judge it. Never leaves a child running."""
     codec = codec or Codec.load()
+    if opts.driver_exe and not opts.attach and faultwire.faults_for_node(profile.faults, "driver"):
+        raise ConfigError(f"{opts.driver_exe} has no fault injector: this profile's driver-side faults need the "
+                          "Python motor-driver", field="--driver-exe")
     meta, attachments = recording_metadata(profile, codec, mode="attached" if opts.attach else opts.mode,
                                            transport=opts.bus.describe())
     workdir = make_workdir()
@@ -372,7 +380,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
                                                   driver_stats_path)
-            children.start("motor-driver", driver_args)
+            children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
+            if opts.driver_exe:
+                writer.event(time.time_ns(), "driver_child", program=str(opts.driver_exe))
             children.start("plant-emulator", plant_args)
             pf = process_faults(profile.faults)
             if pf:
