@@ -202,7 +202,7 @@ def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name
     assert m_c["samples"] == m_py["samples"]
     assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
     assert c.report.passed == py.passed
-    assert m_c["torque_limit_violations"] == 0 and m_c["rejected_frames"] == 0
+    assert m_c["torque_limit_violations"] == 0 and m_c["bad_frames"] == 0 and m_c["stale_commands"] == 0
 
 
 @pytest.mark.slow
