@@ -234,11 +234,13 @@ def test_codec_compiled_in_the_test_agrees_with_cantools():
             assert fresh.decode(fid, fast).signals == CODEC.reference_decode(name, fast)
             payload = bytes(rng.randrange(256) for _ in range(8))
             ref = CODEC.reference_decode(name, payload)
-            try:
-                got = fresh.decode(fid, payload).signals
-            except ProtocolError as exc:
-                assert "outside the DBC range" in str(exc) or "value table" in str(exc), exc
+            narrowed = [sg for sg in spec.signals if not sg.is_float
+                        and not sg.raw_min <= int(round((ref[sg.name] - sg.offset) / sg.scale)) <= sg.raw_max]
+            if narrowed:  # raw value outside the DBC's (narrower) range: refused, naming the signal
+                with pytest.raises(ProtocolError, match=f"{name}.*{narrowed[0].name}.*outside the DBC range"):
+                    fresh.decode(fid, payload)
                 continue
+            got = fresh.decode(fid, payload).signals
             assert got.keys() == ref.keys()
             for k, v in ref.items():
                 assert (math.isnan(got[k]) if isinstance(v, float) and math.isnan(v) else got[k] == v), (name, k)
@@ -247,9 +249,17 @@ def test_codec_compiled_in_the_test_agrees_with_cantools():
                 continue
             base = {s.name: _raw_to_phys(s, s.raw_min) for s in spec.signals
                     if not (spec.protected and s.name in {"CRC", "AliveCounter"})}
+            counter = 0 if spec.protected else None
             for raw in (sg.raw_max + 1, sg.raw_min - 1):
                 with pytest.raises(ProtocolError, match=f"{name} .*{sg.name}"):
-                    fresh.encode(name, {**base, sg.name: _raw_to_phys(sg, raw)}, counter=0 if spec.protected else None)
+                    fresh.encode(name, {**base, sg.name: _raw_to_phys(sg, raw)}, counter=counter)
+            if not sg.is_integer and sg.minimum is not None and sg.maximum is not None:
+                tol = abs(sg.scale) * 1e-6  # cantools' tolerance at the physical limits
+                for v in (sg.maximum + 0.5 * tol, sg.minimum - 0.5 * tol):
+                    fresh.encode(name, {**base, sg.name: v}, counter=counter)
+                for v in (sg.maximum + 2 * tol, sg.minimum - 2 * tol):
+                    with pytest.raises(ProtocolError, match=f"{name} .*{sg.name}"):
+                        fresh.encode(name, {**base, sg.name: v}, counter=counter)
 
 
 @pytest.mark.parametrize("name", NAMES)

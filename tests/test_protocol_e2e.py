@@ -219,3 +219,16 @@ def test_receiver_argument_validation():
         E2EReceiver(256)
     with pytest.raises(ProtocolError, match="PlantTruth.*not E2E protected"):
         CODEC.e2e_receiver("PlantTruth")
+
+
+def test_crc_table_is_the_crc8h2f_polynomial_table():
+    """The byte table, built here (the module builds its own at import), is CRC-8/AUTOSAR's: polynomial
+    0x2F, register shifted MSB first, computed bit by bit."""
+    from bench.protocol.e2e import _build_table
+
+    def entry(i: int) -> int:
+        for _ in range(8):
+            i = ((i << 1) ^ 0x2F) & 0xFF if i & 0x80 else (i << 1) & 0xFF
+        return i
+
+    assert _build_table() == tuple(entry(i) for i in range(256))
