@@ -176,9 +176,13 @@ def test_invalid_encoder_frames_fault(tmp_path):
     assert any(p.fault_code == "ENCODER_TIMEOUT" for p in hbs)
     # every corrupted frame was counted: the driver's RejectedFrames grew by at least the injected count
     before = [p.rejected_frames for t, n, node, p in dec if n == "Heartbeat" and node == DRV and t < t_f]
-    # frames corrupted after the driver's last heartbeat (it had stopped) never reached its counter
+    # frames corrupted after the driver's last heartbeat (it had stopped) never reached its counter, nor
+    # those still queued for it then: a driver descheduled for L seconds is up to L behind the bus (the
+    # recording's host_stall events of the driver bound L; 5 ms when it never stalled)
     t_last_hb = max(t for t, n, node, p in dec if n == "Heartbeat" and node == DRV)
-    n_inj = sum(1 for t, ev in _injections(rec) if ev["type"] == "corrupt" and t <= t_last_hb - 0.005)
+    lag = max([0.005] + [ev["duration_s"] + 0.005 for _t, ev in rec.events
+                         if ev.get("kind") == "host_stall" and ev.get("process") == "motor-driver"])
+    n_inj = sum(1 for t, ev in _injections(rec) if ev["type"] == "corrupt" and t <= t_last_hb - lag)
     assert max(p.rejected_frames for p in hbs) - (before[-1] if before else 0) >= n_inj > 0
     _check_torque(rec, prof.controller.tau_max)
 
