@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench.errors import ConfigError
+from bench.profiles.loader import resolve_profile_path
 from bench.profiles import Profile, load_profile, load_profile_text, profile_to_dict
 
 _scalars = st.one_of(
@@ -34,7 +35,7 @@ _data = st.recursive(
 BASE = profile_to_dict(load_profile("hold_push"))
 
 
-def _ok_or_config_error(fn):
+def _ok_or_config_error(fn, sources=("<fuzz>", "<override>")):
     """Refused: a ConfigError that starts with the source and names its field (one line: see
     test_yaml_reader_error_is_one_line, the known exception). Accepted: a profile a run can use
     (positive, finite times and rates) that survives its own round trip."""
@@ -42,7 +43,9 @@ def _ok_or_config_error(fn):
         prof = fn()
     except ConfigError as e:
         msg = str(e).split("\n")[0]
-        assert msg.startswith(("<fuzz>: ", "<override>: ")), msg
+        assert msg.startswith(tuple(f"{src}: " for src in sources)), msg
+        if not msg.startswith(("<fuzz>: ", "<override>: ")):
+            assert "(with overrides " in msg, msg  # the file's field, broken by an override: named
         if e.field is not None:
             assert f": {e.field}: " in str(e), (e.field, str(e))
         return
@@ -116,7 +119,10 @@ def test_mutated_valid_profile(path, value):
 @settings(max_examples=300, deadline=None)
 @given(st.sampled_from(PATHS + ["x.y", "disturbances[7]", "rig[0]"]), st.text(max_size=30))
 def test_arbitrary_override(path, value):
-    _ok_or_config_error(lambda: load_profile("hold_push", [f"{path}={value}"]))
+    # an override can make a field of the file itself invalid (rig= empties the rig, so the file's
+    # disturbances no longer fit): then the file is the source and the message names the override
+    hold_push = str(resolve_profile_path("hold_push"))
+    _ok_or_config_error(lambda: load_profile("hold_push", [f"{path}={value}"]), ("<override>", hold_push))
 
 
 @settings(max_examples=200, deadline=None)
