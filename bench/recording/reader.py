@@ -34,6 +34,20 @@ class Recording:
         return self.metadata.get("run", {})
 
 
+def _raw_frame(message: Any) -> RawFrame:
+    """One ``/can/raw`` message as the frame it records."""
+    obj = json.loads(message.data)
+    return RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"]))
+
+
+def _summary(reader: Any, p: Path) -> Any:
+    """The file's summary; a file without one was cut off (RecordingError naming it)."""
+    summary = reader.get_summary()
+    if summary is None:
+        raise RecordingError(f"{p}: recording has no summary (cut off?); try `bench recover {p}`")
+    return summary
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read a recording written by :class:`bench.recording.writer.RunWriter`.
 
@@ -44,9 +58,7 @@ def read_recording(path: str | Path) -> Recording:
     try:
         with p.open("rb") as stream:
             reader = make_reader(stream)
-            summary = reader.get_summary()
-            if summary is None:
-                raise RecordingError(f"{p}: recording has no summary (cut off?); try `bench recover {p}`")
+            _summary(reader, p)
             frames: list[RawFrame] = []
             events: list[tuple[int, dict[str, Any]]] = []
             metrics: dict[str, Any] | None = None
@@ -55,8 +67,7 @@ def read_recording(path: str | Path) -> Recording:
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 topics[channel.topic] = topics.get(channel.topic, 0) + 1
                 if channel.topic == RAW_TOPIC:
-                    obj = json.loads(message.data)
-                    frames.append(RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"])))
+                    frames.append(_raw_frame(message))
                 elif channel.topic == CAPTURE_TOPIC:
                     captured.extend(unpack_capture(message.data))
                 elif channel.topic == EVENTS_TOPIC:
@@ -87,8 +98,7 @@ class StreamedFrames:
                 if self.topic == CAPTURE_TOPIC:
                     yield from unpack_capture(msg.data)
                 else:
-                    obj = json.loads(msg.data)
-                    yield RawFrame(msg.log_time, int(obj["id"]), bytes.fromhex(obj["data"]))
+                    yield _raw_frame(msg)
 
 
 def stream_recording(path: str | Path) -> Recording:
@@ -97,9 +107,7 @@ def stream_recording(path: str | Path) -> Recording:
     try:
         with p.open("rb") as stream:
             reader = make_reader(stream)
-            summary = reader.get_summary()
-            if summary is None:
-                raise RecordingError(f"{p}: recording has no summary (cut off?); try `bench recover {p}`")
+            summary = _summary(reader, p)
             counts = summary.statistics.channel_message_counts if summary.statistics else {}
             topics = {summary.channels[cid].topic: n for cid, n in counts.items() if cid in summary.channels}
             events: list[tuple[int, dict[str, Any]]] = []
