@@ -77,6 +77,30 @@ class NoGC:
         gc.unfreeze()
 
 
+class SigintLatch:
+    """Context: a SIGINT (Ctrl-C) while inside is remembered (``fired``) instead of raising
+    KeyboardInterrupt, so that a recording being finished is finished; the previous handler is back
+    at exit. Only in the main thread (elsewhere it does nothing)."""
+
+    def __init__(self) -> None:
+        self.fired = False
+        self._old: Any = None
+
+    def _handler(self, _signum: int, _frame: types.FrameType | None) -> None:
+        self.fired = True
+
+    def __enter__(self) -> SigintLatch:
+        try:
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        except ValueError:  # not the main thread
+            self._old = None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 def pin_to_cpu(cpu: int | None) -> bool:
     """Pin this process to one CPU (Linux); None: leave it. True if pinned."""
     if cpu is None or not hasattr(os, "sched_setaffinity"):

@@ -43,6 +43,11 @@ def emulate(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
     faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the plant's faults on its send path")] = None,
     fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
+    capture: Annotated[Path | None, typer.Option(help="realtime: record every frame heard or sent into this rig "
+                                                      "capture file (see bench.recording.rigcapture)")] = None,
+    sequence_tag: Annotated[int | None, typer.Option(help="realtime: send the profile's setpoints 1, 2, ... on the "
+                                                          "emulated clock, in the session granted to the bench "
+                                                          "request with this tag (the bench sends setpoint 0)")] = None,
 ) -> None:
     """Run the plant emulator: SEA physics, encoders and disturbances of PROFILE's rig, on the bus.
 
@@ -57,6 +62,8 @@ def emulate(
     from bench.transport import open_bus
     from plant_emulator.core import PlantConfig, PlantCore
     from plant_emulator.process import run_lockstep, run_realtime
+    from plant_emulator.rigside import CaptureTap, SetpointSequencer, loop_frame_ids
+    from bench.recording.rigcapture import RigCaptureWriter
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="plant-emulator: %(message)s")
     if mode not in ("realtime", "lockstep"):
@@ -71,21 +78,32 @@ def emulate(
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
     plant = PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
+    if mode != "realtime" and (capture is not None or sequence_tag is not None):
+        raise ConfigError("--capture and --sequence-tag are for realtime runs", field="--mode")
+    cap = None
+    if capture is not None:  # sized for the profile (about 6 frames of ~20 bytes per tick); grows if needed
+        cap = RigCaptureWriter(capture, loop_ids=loop_frame_ids(codec, driver_node_id),
+                               size_hint=int(prof.n_ticks * 160) + (1 << 20))
+    seq = SetpointSequencer(codec, prof, driver_node_id, sequence_tag) if sequence_tag is not None else None
     with open_bus(cfg) as raw_bus:
-        bus = wrap_child_bus(raw_bus, faults, node="plant", codec=codec, driver_node_id=driver_node_id)
+        tapped = CaptureTap(raw_bus, cap) if cap is not None else raw_bus
+        bus = wrap_child_bus(tapped, faults, node="plant", codec=codec, driver_node_id=driver_node_id)
         if verbose:
             echo_err(f"plant-emulator: {prof.name} ({prof.rig.kind}) {mode} on {cfg.describe()}")
         try:
             if mode == "realtime":
                 max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
                 with NoGC():
-                    stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin)
+                    stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin,
+                                         capture=cap, sequencer=seq)
             else:
                 stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
                                      setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
                                      spin=spin)
         finally:
             write_run_log(bus, fault_log)
+            if cap is not None:
+                cap.close()
     figures = stats.as_dict()
     if stats_json is not None:
         stats_json.write_text(json.dumps(figures))

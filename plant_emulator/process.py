@@ -31,6 +31,7 @@ from bench.procutil import Stall, StallMeter, TickRanges
 from bench.transport import Bus
 from plant_emulator.core import PlantCore
 from plant_emulator.errors import PlantError
+from plant_emulator.rigside import FLAG_DONE, FLAG_STARTED
 
 log = logging.getLogger("plant_emulator")
 
@@ -88,7 +89,7 @@ def _send_all(bus: Bus, out: list[tuple[int, bytes]]) -> None:
 
 def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                  clock: Callable[[], float] = time.monotonic, max_ticks: int | None = None,
-                 spin: bool = False) -> PlantLoopStats:
+                 spin: bool = False, capture: Any = None, sequencer: Any = None) -> PlantLoopStats:
     """Run against the wall clock until ``should_stop()`` (or ``max_ticks``).
 
     ``clock`` must be the clock of the bus's receive timestamps: a command is applied at the instant
@@ -96,8 +97,16 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     descheduled for a moment does not change the emulated physics. ``spin``: poll instead of
     sleeping until the next tick or frame (exact tick starts and no wake-up latency for commands;
     keeps one core busy).
+
+    ``capture`` (a :class:`bench.recording.rigcapture.RigCaptureWriter` fed by the bus's
+    :class:`~plant_emulator.rigside.CaptureTap`): its status fields are kept current and committed once
+    per tick (the driver's last heartbeat, the emulated tick, started/done). ``sequencer`` (a
+    :class:`~plant_emulator.rigside.SetpointSequencer`): the profile's setpoints 1, 2, ... are sent from
+    here, setpoint k just before the encoder frame of emulated tick k*m.
     """
     stats = PlantLoopStats("realtime")
+    hb_id = plant.codec.frame_id("Heartbeat", plant.cfg.driver_node_id)
+    n_profile = sequencer.n_ticks if sequencer is not None else None
     dt = plant.cfg.dt_s
     cmd_id = plant.command_frame_id
     sp_id = plant.codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
@@ -119,6 +128,10 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
         """One received frame: a command is applied at its receive instant (clamped to [t_s, now])."""
         nonlocal measuring, t_measure, answered, t_emu0
         if fr.arbitration_id != cmd_id:
+            if capture is not None and fr.arbitration_id == hb_id:
+                capture.driver_hb, capture.driver_hb_ns = bytes(fr.data), int(fr.received_mono_s * 1e9)
+            if sequencer is not None:
+                sequencer.on_frame(fr.arbitration_id, fr.data)
             if not measuring and fr.arbitration_id == sp_id:
                 # The run starts: emulated time 0 is the next tick (the judge's t = 0: the first
                 # encoder frame after the first setpoint). Until now the rig was held at its initial
@@ -127,6 +140,10 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 measuring, t_measure = True, now
                 stats.first_measured_tick = n
                 t_emu0 = n * dt
+                if sequencer is not None:
+                    sequencer.started()
+                if capture is not None:
+                    capture.flags |= FLAG_STARTED
             return
         t_loop = fr.received_mono_s - t0
         if not -1.0 < t_loop - now < 1.0:  # a timestamp not on this loop's clock: use the read time
@@ -180,11 +197,19 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                     stats.missed_ticks.add(n - 1)
             plant.integrate_to(emu(t_tick))
             plant.tick = n
+            rel = n - stats.first_measured_tick if measuring else -1
+            if sequencer is not None and (sp := sequencer.due(rel)) is not None:
+                bus.send(*sp)  # before the encoder frame: the driver has setpoint k for tick k*m
             out = plant.emit()
             sent_at[n & 0xFFFF] = clock() - t0
             _send_all(bus, out)
             _send_all(bus, plant.heartbeat(now))
             answered = False
+            if capture is not None:
+                capture.loop_ns, capture.tick = int((t0 + now) * 1e9), max(rel, 0)
+                if n_profile is not None and rel >= n_profile:
+                    capture.flags |= FLAG_DONE
+                capture.commit()
             n += 1
             if measuring:
                 stats.ticks += 1

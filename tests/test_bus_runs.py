@@ -174,6 +174,13 @@ def test_child_killed_ends_run_with_finished_recording(tmp_path, victim):
             os.kill(pid, 0)
 
 
+def _rig_ticks(capture: Path) -> int:
+    from bench.recording.rigcapture import read_status
+
+    st = read_status(capture)
+    return st.tick if st is not None else 0
+
+
 @pytest.mark.slow
 def test_ctrl_c_disables_stops_children_and_finishes_the_recording(tmp_path):
     """SIGINT to `bench run`: exit 3, a clear message, a finished recording, no child left behind."""
@@ -182,17 +189,26 @@ def test_ctrl_c_disables_stops_children_and_finishes_the_recording(tmp_path):
            "--set", "timeouts.encoder_s=0.5", "--set", "timeouts.command_s=0.5", "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     children: set[int] = set()
-    # wait until the run is streaming: the recording's capture topic grows once setpoints flow
+    # wait until the run is streaming: the rig's capture (its path is on the plant's command line)
+    # holds more than the setup's frames once setpoints flow
     import time
 
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None:
+    streaming = False
+    while time.monotonic() < deadline and proc.poll() is None and not streaming:
         kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
         if kids.exists():
             children |= {int(p) for p in kids.read_text().split()}
-        if len(children) >= 2 and out.exists() and out.stat().st_size > 200_000:
-            break
+        for pid in children:
+            try:
+                argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"--capture" in argv:
+                cap = Path(argv[argv.index(b"--capture") + 1].decode())
+                streaming = cap.exists() and cap.stat().st_size > 0 and _rig_ticks(cap) > 2000
         time.sleep(0.05)  # polling an external process's progress, not synchronising our own code
+    assert streaming
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     _stdout, stderr = proc.communicate(timeout=60)

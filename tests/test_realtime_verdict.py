@@ -89,7 +89,10 @@ def test_watchdog_tripped_by_a_rig_stall_is_invalid_not_a_driver_fault(tmp_path)
             threading.Timer(0.2, os.kill, (pid, signal.SIGCONT)).start()  # the stall ends on its own
 
     out = tmp_path / "stall.mcap"
-    outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime", hook=hook))
+    for _attempt in range(3):  # a run the host broke before the freeze says so (INVALID): only then again
+        outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime", hook=hook))
+        if frozen or outcome.verdict != "INVALID":
+            break
     assert frozen and outcome.aborted is not None and "ENCODER_TIMEOUT" in outcome.aborted
     assert outcome.verdict == "INVALID", outcome.report.invalid_reason
     reason = outcome.report.invalid_reason

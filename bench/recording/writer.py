@@ -222,6 +222,23 @@ class RunWriter:
         self._writer.add_message(self._capture_ch, batch[0].log_time_ns, pack_capture(batch),
                                  batch[-1].log_time_ns, self._seq)
 
+    def capture_block(self, first_ns: int, last_ns: int, n_frames: int, payload: bytes) -> None:
+        """Write ``n_frames`` frames recorded elsewhere (a rig capture's block, already in the
+        /can/capture payload format) as one /can/capture message, after what this writer captured."""
+        self.flush_capture()
+        self.frames_written += n_frames
+        self.capture_frames += n_frames
+        if last_ns > self._last_t:
+            self._last_t = last_ns
+        self._seq += 1
+        self._writer.add_message(self._capture_ch, first_ns, payload, last_ns, self._seq)
+
+    def control_frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
+        """Record a frame on the raw and decoded topics only (its copy in /can/capture came with a
+        :meth:`capture_block`)."""
+        self._raw_message(log_time_ns, arbitration_id, data)
+        self._decoded_frame(log_time_ns, arbitration_id, data)
+
     def flush(self) -> None:
         """Put everything recorded so far into the file: captured frames, the open chunk, the stream."""
         self.flush_capture()

@@ -48,8 +48,8 @@ from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.recording.amend import add_metrics
 from bench.report.judge import TIMING_EVENT, Report, judge_recording
-from bench.procutil import NoGC, Stall
-from bench.runner import rigtime
+from bench.procutil import NoGC, SigintLatch, Stall
+from bench.runner import rigstream, rigtime
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
@@ -93,12 +93,17 @@ class RunOptions:
     hook: Callable[[float, dict[str, int]], None] | None = None
     #: serve the run live over the Foxglove WebSocket protocol at (host, port) (see bench/live.py)
     live: tuple[str, int] | None = None
+    #: realtime with children: who sends setpoints 1, 2, ... and records the run: "rig" (the plant
+    #: emulator, on its emulated clock; the bench sleeps, see bench/runner/rigstream.py) or "bench"
+    sequencer: str = "rig"
 
     def __post_init__(self) -> None:
         if self.mode not in ("realtime", "lockstep"):
             raise ConfigError(f"unknown mode {self.mode!r} (realtime or lockstep)", field="--mode")
         if not 1 <= self.driver_node_id <= 13:
             raise ConfigError(f"driver node id {self.driver_node_id} out of range 1..13", field="--node-id")
+        if self.sequencer not in ("rig", "bench"):
+            raise ConfigError(f"unknown sequencer {self.sequencer!r} (rig or bench)", field="--sequencer")
         if self.attach and self.mode != "realtime":
             raise ConfigError("--attach runs against a real driver: realtime only", field="--mode")
         if self.driver_exe is not None and not (Path(self.driver_exe).is_file() and os.access(self.driver_exe, os.X_OK)):
@@ -166,6 +171,12 @@ class _Session:
         self.t_stream_end_mono: float | None = None
         self.bench_stalls: list[Stall] = []  # setpoints sent more than a setpoint period late
         self.driver_fault: tuple[float, str] | None = None  # (time.monotonic(), code) first FAULT heard
+        #: False while the rig records the run (bench/runner/rigstream.py): frames heard are observed only
+        self.record = True
+        self.record_after_ns = 0  # frames logged before this were recorded by the rig
+        self.handover_wall_ns: int | None = None
+        self.capture_imported = False
+        self.tap: _WireTap | None = None
 
     def send(self, frame: tuple[int, bytes]) -> None:
         """Record what is queued, then send and record the frame: the recording's order is the
@@ -227,9 +238,15 @@ class _Session:
 
     def _take(self, fr) -> None:
         fid, data = fr.arbitration_id, fr.data
-        self.writer.frame(int(fr.timestamp_s * 1e9), fid, data)
+        t_ns = int(fr.timestamp_s * 1e9)
+        if self.record and t_ns >= self.record_after_ns:
+            self.writer.frame(t_ns, fid, data)
         if self.live is not None:
             self.live.frame(fid, data)
+        self.observe(t_ns, fid, data)
+
+    def observe(self, t_ns: int, fid: int, data: bytes) -> None:
+        """What a frame tells the bench: heartbeats (node-state events), acks, grants, commands."""
         if fid == self._enc_id:
             self.ticks_since_start += self._streaming
         elif fid == self._cmd_id:
@@ -252,7 +269,7 @@ class _Session:
                     self._node_state[node] = key
                     kind = ("driver_state" if node == self.node_id else
                             "plant_state" if node == self._plant_node else "node_state")
-                    self.writer.event(int(fr.timestamp_s * 1e9), kind, node_id=node, state=hb.state,
+                    self.writer.event(t_ns, kind, node_id=node, state=hb.state,
                                       fault=hb.fault_code, rejected_frames=hb.rejected_frames)
         elif fid == self._ack_id:
             if not self.codec.check_e2e("ParamAck", data, self.node_id, self.session):
@@ -296,10 +313,12 @@ class _WireTap:
     def __init__(self, bus: Bus, writer: RunWriter) -> None:
         self._bus, self._writer = bus, writer
         self.recv, self.drain, self.close = bus.recv, bus.drain, bus.close
+        self.record = True  # False while the rig records (it hears what the bench sends)
 
     def send(self, arbitration_id: int, data: bytes) -> None:
         self._bus.send(arbitration_id, data)
-        self._writer.frame(time.time_ns(), arbitration_id, data)
+        if self.record:
+            self._writer.frame(time.time_ns(), arbitration_id, data)
 
     def __getattr__(self, name: str) -> Any:
         if name.startswith("_"):
@@ -365,10 +384,17 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     fault_files: dict[str, tuple[Path, Path]] = {}
     pfaults: ProcessFaults | None = None
     live: Any = None
+    # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
+    # asking one driver for a session at once each know which grant is theirs
+    tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
+    by_rig = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
+    capture = workdir / "rig.capture"
     try:
         raw_bus = open_bus(opts.bus)
-        bus = wrap_bench_bus(_WireTap(raw_bus, writer), profile, codec, writer, opts.driver_node_id)
+        tap = _WireTap(raw_bus, writer)
+        bus = wrap_bench_bus(tap, profile, codec, writer, opts.driver_node_id)
         s = _Session(bus, writer, codec, children, opts.driver_node_id)
+        s.tap = tap
         if opts.live is not None:
             from bench.live import LiveView
 
@@ -380,6 +406,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
                                                   driver_stats_path)
+            if by_rig:
+                plant_args += ["--capture", str(capture), "--sequence-tag", str(tag)]
             children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
             if opts.driver_exe:
                 writer.event(time.time_ns(), "driver_child", program=str(opts.driver_exe))
@@ -388,9 +416,6 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             if pf:
                 pfaults = s.process_faults = ProcessFaults(pf, children, writer)
         _startup(s, opts, codec)
-        # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
-        # asking one driver for a session at once each know which grant is theirs
-        tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
         bf = BenchFrames(codec, profile, opts.driver_node_id, request_tag=tag)
         _configure(s, bf, opts)
         progress = _with_hook(progress, opts.hook, children)
@@ -402,6 +427,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
             if opts.mode == "lockstep":
                 _stream_lockstep(s, bf, profile, opts, progress)
+            elif by_rig:
+                rigstream.stream_by_rig(s, bf, profile, capture, progress)
             else:
                 _stream_realtime(s, bf, profile, progress)
         t_run[1] = time.time_ns()
@@ -416,6 +443,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         t_run[1] = t_run[1] or time.time_ns()
         if s is not None:
             s.watch_silence = False
+            if by_rig and not s.record and rigstream.plant_stopped_recording(capture, s):
+                _resume_recording(s, capture, t_run)  # the rig's recorder is gone: the bench takes over
         if bus is not None and bf is not None:
             _shutdown(bus, bf, writer, s)
         if aborted and s is not None:
@@ -427,6 +456,28 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             bus.close()
         if live is not None:
             live.close()
+        if by_rig and s is not None and not s.capture_imported and capture.exists():
+            with SigintLatch() as latch:  # a Ctrl-C now must not leave the recording half written
+                rigstream.import_capture(s, capture, t_run)
+            if latch.fired and not aborted:
+                aborted = "interrupted (Ctrl-C)"
+    with SigintLatch() as latch:
+        timing, invalid = _finish_recording(opts, profile, writer, s, aborted, fault_files, stats_path,
+                                            driver_stats_path, workdir, t_run)
+    if latch.fired:  # after the run: the recording is finished; not judged
+        return RunOutcome(Path(opts.output), None, timing, "interrupted (Ctrl-C)")
+    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
+    finished_s = time.monotonic() - end if end is not None else None
+    report = judge_recording(opts.output, png=opts.png)
+    add_metrics(opts.output, report.as_dict())
+    return RunOutcome(Path(opts.output), report, timing, aborted, invalid, finished_s)
+
+
+def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: _Session | None,
+                      aborted: str | None, fault_files: dict[str, tuple[Path, Path]], stats_path: Path,
+                      driver_stats_path: Path, workdir: Path, t_run: list[int]) -> tuple[dict[str, Any], bool]:
+    """After the children are gone: their logs, stats and stalls into the recording, which is then
+    finished. Returns the timing figures and whether an abort was the rig's stall (INVALID)."""
     merge_child_logs(writer, fault_files)
     timing = _timing(stats_path, writer, t_run)
     rig = rigtime.collect(stats_path, driver_stats_path, s, writer) if opts.mode == "realtime" else None
@@ -435,21 +486,27 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         timing["bench_cpu_pct"] = s.cpu_pct
     if rig is not None:
         timing.update(rig.timing)
+    invalid = None
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
-        invalid = None
         if rig is not None and not aborted.startswith("interrupted"):
             invalid = rigtime.stall_behind_abort(aborted, s, rig, profile)
         if invalid is not None:
             writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
     writer.event(t_run[1], TIMING_EVENT, **timing)
     writer.close()  # the recording is finished now, whatever the judge makes of it
-    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
-    finished_s = time.monotonic() - end if end is not None else None
-    report = judge_recording(opts.output, png=opts.png)
-    add_metrics(opts.output, report.as_dict())
-    return RunOutcome(Path(opts.output), report, timing, aborted, invalid is not None if aborted else False,
-                      finished_s)
+    return timing, bool(aborted) and invalid is not None
+
+
+def _resume_recording(s: _Session, capture: Path, t_run: list[int]) -> None:
+    """The plant stopped recording before the run ended: import what it recorded, then record what
+    the bench hears after it (frames queued before the plant's last one are its, already imported)."""
+    rigstream.import_capture(s, capture, t_run)
+    s.record = True
+    if s.tap is not None:
+        s.tap.record = True
+    s.writer.event(time.time_ns(), "bench_records", after_ns=s.record_after_ns,
+                   reason="the plant emulator stopped recording before the end of the run")
 
 
 def _with_hook(progress, hook, children: Children):

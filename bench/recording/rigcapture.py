@@ -1,0 +1,211 @@
+"""The rig's own recording of a realtime run: the plant emulator captures the bus, the bench collects.
+
+A HIL target records on its real-time side and leaves the host to configure and collect. In a
+realtime ``bench run`` the plant emulator hears every frame on the bus anyway (it drains its socket
+every tick), so it keeps them, with their receive instants, in a capture file the bench reads after
+the run; the bench itself stays asleep while the loop runs (measured: a bench that woke to receive and
+record ~12,800 frames/s cost the two loop processes 20-30 % of their CPU time on a 2-vCPU host).
+
+File layout (little endian), written through a shared memory map so that what the plant wrote is in
+the file even if the plant is killed (at most the frames of the tick in progress are not committed):
+
+- header (:data:`HEADER`): magic, the committed end offset, the open block's offset, the plant's last
+  loop instant and the last driver heartbeat it heard (``time.monotonic_ns()``), the offset from the
+  monotonic to the wall clock, that heartbeat's payload, the emulated tick count and flags
+  (:data:`FLAG_STARTED`: setpoint 0 seen; :data:`FLAG_DONE`: the profile ran to its end);
+- blocks, each :data:`BLOCK` (frame count, payload bytes, first and last log time) followed by a
+  ``/can/capture`` payload (:func:`bench.recording.writer.pack_capture` format): every frame the
+  plant heard or sent, in the order it handled them, wall-clock log times.
+
+Control-plane frames (everything but the loop's messages) also go, one record each, to a second
+file (``<path>.control``, plain appends): the bench decodes those into ``/can/raw``, the decoded topics
+and the node-state events; the blocks are copied into ``/can/capture`` without being unpacked, so a
+recording of any length is finished in about the time it takes to copy the file.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import struct
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.errors import RecordingError
+
+MAGIC = b"SEARIG1\0"
+#: magic, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns, heartbeat, tick, flags
+HEADER = struct.Struct("<8sQQqqq8sII")
+BLOCK = struct.Struct("<IIqq")  # frames, payload bytes, first log time, last log time
+_FRAME = struct.Struct("<qHB")
+FLAG_STARTED = 1
+FLAG_DONE = 2
+#: frames per block (the size of one /can/capture message)
+BLOCK_FRAMES = 512
+_GROW = 4 << 20
+
+
+def control_path(path: Path) -> Path:
+    """Where the control-plane frames of capture ``path`` are appended."""
+    return path.with_name(path.name + ".control")
+
+
+class RigCaptureWriter:
+    """The plant's side: :meth:`add` every frame, :meth:`commit` once per tick (cheap: no syscalls
+    except when the file grows)."""
+
+    def __init__(self, path: Path, *, loop_ids: frozenset[int] | set[int], size_hint: int = 8 << 20) -> None:
+        self.path = Path(path)
+        self._loop_ids = loop_ids
+        self._wall_offset_ns = _wall_minus_mono_ns()
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._size = max(size_hint, 1 << 16)
+        os.ftruncate(self._fd, self._size)
+        self._mm = mmap.mmap(self._fd, self._size)
+        self._ctl = os.open(control_path(self.path), os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
+        self._end = HEADER.size
+        self._block = -1  # offset of the open block (none yet)
+        self._nframes = 0
+        self._first = self._last = 0
+        self.loop_ns = 0
+        self.driver_hb_ns = 0
+        self.driver_hb = b"\0" * 8
+        self.tick = 0
+        self.flags = 0
+        self.commit()
+
+    def add(self, mono_s: float, arbitration_id: int, data: bytes) -> None:
+        """One frame heard or sent at ``mono_s`` (``time.monotonic()`` seconds)."""
+        t = int(mono_s * 1e9) + self._wall_offset_ns
+        n = len(data)
+        if self._block < 0 or self._nframes >= BLOCK_FRAMES:
+            self._open_block(t)
+        need = self._end + _FRAME.size + n
+        if need > self._size:
+            self._grow(need)
+        _FRAME.pack_into(self._mm, self._end, t, arbitration_id, n)
+        self._mm[self._end + _FRAME.size:need] = data
+        self._end = need
+        self._nframes += 1
+        self._last = t
+        if arbitration_id not in self._loop_ids:
+            os.write(self._ctl, _FRAME.pack(t, arbitration_id, n) + bytes(data))
+
+    def _open_block(self, t: int) -> None:
+        self._close_block()
+        need = self._end + BLOCK.size
+        if need > self._size:
+            self._grow(need)
+        self._block = self._end
+        self._end = need
+        self._nframes, self._first, self._last = 0, t, t
+
+    def _close_block(self) -> None:
+        if self._block >= 0:
+            BLOCK.pack_into(self._mm, self._block, self._nframes, self._end - self._block - BLOCK.size,
+                            self._first, self._last)
+
+    def _grow(self, need: int) -> None:
+        self._size = max(need, self._size * 2, self._size + _GROW)
+        os.ftruncate(self._fd, self._size)
+        self._mm.resize(self._size)
+
+    def commit(self) -> None:
+        """Make everything added so far, and the status fields, visible in the file."""
+        self._close_block()
+        HEADER.pack_into(self._mm, 0, MAGIC, self._end, max(self._block, 0), self.loop_ns, self.driver_hb_ns,
+                         self._wall_offset_ns, self.driver_hb, self.tick, self.flags)
+
+    def close(self) -> None:
+        """Commit, shrink the file to what was written and close it."""
+        self.commit()
+        self._mm.flush()
+        self._mm.close()
+        os.ftruncate(self._fd, self._end)
+        os.close(self._fd)
+        os.close(self._ctl)
+
+
+@dataclass(frozen=True)
+class RigStatus:
+    """The plant's status fields, as read from the capture's header."""
+
+    end: int
+    loop_mono_s: float
+    driver_hb_mono_s: float
+    wall_offset_ns: int
+    driver_heartbeat: bytes
+    tick: int
+    started: bool
+    done: bool
+
+
+def read_status(path: Path) -> RigStatus | None:
+    """The header of capture ``path`` (None while the plant has not created it)."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(HEADER.size)
+    except FileNotFoundError:
+        return None
+    if len(raw) < HEADER.size:
+        return None
+    magic, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags = HEADER.unpack(raw)
+    if magic != MAGIC:
+        raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
+    return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),
+                     bool(flags & FLAG_DONE))
+
+
+def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[int, int, int, bytes]]:
+    """``(frames, first_ns, last_ns, payload)`` of every committed block of capture ``path``, in order.
+    ``after_ns``: frames logged before it are left out (the payload is cut, its frames are not parsed
+    unless the block straddles the limit)."""
+    from bench.recording.writer import pack_capture, unpack_capture
+
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if len(data) < HEADER.size or data[:8] != MAGIC:
+        raise RecordingError(f"{path}: not a rig capture")
+    end = min(HEADER.unpack_from(data, 0)[1], len(data))
+    i = HEADER.size
+    while i + BLOCK.size <= end:
+        n, nbytes, first, last = BLOCK.unpack_from(data, i)
+        if not (0 <= n <= BLOCK_FRAMES and 0 <= nbytes <= end - i - BLOCK.size and 0 <= first <= last):
+            raise RecordingError(f"{path}: block at offset {i} is not valid (frames {n}, bytes {nbytes}, "
+                                 f"log times {first}..{last})")
+        i += BLOCK.size
+        payload = data[i:min(i + nbytes, end)]
+        i += nbytes
+        if n == 0 or not payload:
+            continue
+        if after_ns is not None and first < after_ns:
+            if last < after_ns:
+                continue
+            kept = [f for f in unpack_capture(payload) if f.log_time_ns >= after_ns]
+            if not kept:
+                continue
+            payload, n, first = pack_capture(kept), len(kept), kept[0].log_time_ns
+        yield n, first, last, payload
+
+
+def iter_control(path: Path) -> Iterator[tuple[int, int, bytes]]:
+    """``(log_time_ns, arbitration_id, data)`` of every control-plane frame of capture ``path``."""
+    try:
+        data = control_path(path).read_bytes()
+    except FileNotFoundError:
+        return
+    i, n = 0, len(data)
+    while i + _FRAME.size <= n:
+        t, fid, dlc = _FRAME.unpack_from(data, i)
+        i += _FRAME.size
+        if i + dlc > n:
+            break
+        yield t, fid, data[i:i + dlc]
+        i += dlc
+
+
+def _wall_minus_mono_ns() -> int:
+    """Wall clock minus monotonic clock (ns): log times are wall-clock, receive stamps monotonic."""
+    return time.time_ns() - time.monotonic_ns()

@@ -1,0 +1,160 @@
+"""Realtime runs in which the rig runs the sequence and records, and the bench configures and collects.
+
+The default for a realtime ``bench run`` with its own children (see :func:`rig_runs_sequence`): the
+plant emulator is started with ``--capture`` and ``--sequence-tag`` (:mod:`plant_emulator.rigside`).
+The bench configures the driver as always, records until it sends setpoint 0 and ENABLE, then stops
+reading the bus: it wakes every :data:`POLL_S` to read the capture's header (the plant's loop instant,
+the last driver heartbeat, the emulated tick), checks its children and follows the run's progress.
+After the run it stops the driver (reading the bus again), stops the children and copies the capture
+into the recording (:func:`import_capture`): the file has the same topics as before, the frames of the
+streaming window as the plant heard and sent them.
+
+Why (measured, ``benchmarks/bench_realtime.py``): a bench that woke for each of 1,000 setpoints per
+second and received ~12,800 frames per second took its CPU time from the two busy-polling loop
+processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline misses of a run.
+
+Not used (the bench streams as before) for lockstep runs, ``--attach`` (no plant emulator), profiles
+with faults (injected on the bench's or the children's paths around the bench's own stream; process
+faults are timed by the bench) and ``--live`` (the live view feeds on the frames the bench hears).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.errors import ProtocolError, RecordingError, RunError
+from bench.profiles import Profile
+from bench.protocol import frames
+from bench.recording.rigcapture import iter_blocks, iter_control, read_status
+
+#: how often the bench looks at the rig while the run goes (its only wake-ups)
+POLL_S = 0.01
+#: how long the driver may take to report ENABLED after the ENABLE frame
+ENABLE_WAIT_S = 1.0
+
+
+def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
+    """Whether the plant emulator sends the setpoints and records the run (see the module doc)."""
+    return (sequencer == "rig" and mode == "realtime" and not attach and not profile.faults
+            and live is None)
+
+
+def _driver_heartbeat(s: Any, status: Any) -> Any:
+    if status.driver_hb_mono_s <= 0:
+        return None
+    try:
+        return frames.parse_heartbeat(s.codec, status.driver_heartbeat)
+    except ProtocolError:
+        return None
+
+
+def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: Any) -> None:
+    """Send setpoint 0 and ENABLE, then watch the rig until it ran the whole profile.
+
+    Raises :class:`RunError` as the bench's own stream does: a child died, the driver did not enable
+    or faulted (with its heartbeat's fault code), a node went silent, the plant fell far behind."""
+    s.writer.flush()
+    s.record = False  # from here on the plant records what is on the bus
+    if s.tap is not None:
+        s.tap.record = False
+    s.handover_wall_ns = time.time_ns()
+    s.send(bf.setpoint(0))
+    t0 = s.t_profile_mono = time.monotonic()
+    s.send(bf.control("ENABLE"))
+    cpu0 = time.process_time()
+    n_ticks = profile.n_ticks
+    give_up = t0 + 1.5 * profile.duration_s + 2.0
+    enabled = False
+    while True:
+        time.sleep(POLL_S)
+        s._check_children()
+        now = time.monotonic()
+        st = read_status(capture)
+        if st is None:
+            if now - t0 > ENABLE_WAIT_S:
+                raise RunError(f"the plant emulator wrote no capture ({capture})")
+            continue
+        hb = _driver_heartbeat(s, st)
+        state = hb.state if hb is not None and st.driver_hb_mono_s >= t0 else None
+        if state == "FAULT":
+            if s.driver_fault is None:
+                s.driver_fault = (st.driver_hb_mono_s, hb.fault_code)
+            if enabled:
+                raise RunError(f"driver faulted during the run: {hb.fault_code}")
+            raise RunError(f"driver did not enable (state FAULT, fault {hb.fault_code})")
+        if state == "ENABLED":
+            enabled = True
+        elif not enabled and now - t0 > ENABLE_WAIT_S:
+            raise RunError(f"driver did not enable (state {state}, fault {hb.fault_code if hb else '?'})")
+        _check_silence(s, st, now)
+        if progress is not None:
+            progress(min(1.0, st.tick / n_ticks))
+        if st.done:
+            break
+        if now > give_up:
+            raise RunError(f"the plant emulator ran {st.tick} of {n_ticks} ticks in {now - t0:.1f} s")
+    s.t_stream_end_mono = time.monotonic()
+    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (s.t_stream_end_mono - t0)
+    if hb is not None:  # what the driver said last (ENABLED): the stop that follows waits for a change
+        s.heartbeats[s.node_id] = hb
+    s.bus.drain()  # the frames queued while the bench slept: the plant recorded them
+
+
+def _check_silence(s: Any, st: Any, now: float) -> None:
+    for name, last in (("plant-emulator", st.loop_mono_s), ("motor-driver", st.driver_hb_mono_s)):
+        if last <= 0 or now - last <= s.silence_s:
+            continue
+        child = s.children.get(name)
+        if child is None:
+            continue
+        if child.proc.poll() is not None:
+            raise RunError(child.describe_exit())
+        state = child.describe_state()
+        s.writer.event(time.time_ns(), "child_frozen", child=name, pid=child.proc.pid,
+                       silent_s=round(now - last, 4), process_state=state)
+        what = "loop" if name == "plant-emulator" else "heartbeat"
+        raise RunError(f"{name} (pid {child.proc.pid}) is frozen: no {what} for {now - last:.2f} s "
+                       f"(process state: {state})")
+
+
+def plant_stopped_recording(capture: Path, s: Any) -> bool:
+    """True when the plant is gone or has not run its loop for 50 ms (it no longer records)."""
+    child = s.children.get("plant-emulator")
+    if child is None or child.proc.poll() is not None:
+        return True
+    st = read_status(capture)
+    return st is None or time.monotonic() - st.loop_mono_s > 0.05
+
+
+def import_capture(s: Any, capture: Path, t_run: list[int]) -> int:
+    """Copy the rig's capture (frames logged from the handover on) into the run's recording: blocks to
+    /can/capture as they are, control-plane frames to /can/raw and the decoded topics, heartbeats
+    through the session's bookkeeping (the node-state events). Counts the traffic of the streaming
+    window. Returns the frames imported."""
+    writer = s.writer
+    after = getattr(s, "handover_wall_ns", None)
+    n_total = 0
+    blocks = []
+    try:
+        for b in iter_blocks(capture, after_ns=after):
+            blocks.append(b)
+    except (OSError, ValueError, RecordingError) as exc:  # what came before the bad block is kept
+        writer.event(time.time_ns(), "capture_unreadable", path=str(capture), reason=str(exc),
+                     blocks_kept=len(blocks))
+    for n, first, last, payload in blocks:
+        writer.capture_block(first, last, n, payload)
+        n_total += n
+        if t_run[0] <= first < (t_run[1] or first + 1):
+            dlc = round((len(payload) - 11 * n) / n)  # the header is 11 bytes a frame: every loop frame is 8
+            writer.traffic[dlc] = writer.traffic.get(dlc, 0) + n
+    for t_ns, fid, data in iter_control(capture):
+        if after is not None and t_ns < after:
+            continue
+        writer.control_frame(t_ns, fid, data)
+        s.observe(t_ns, fid, data)
+    writer.event(time.time_ns(), "rig_capture_imported", frames=n_total, setpoints_by="plant-emulator")
+    s.capture_imported = True
+    s.record_after_ns = blocks[-1][2] + 1 if blocks else (after or 0)
+    return n_total
