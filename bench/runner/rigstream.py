@@ -135,26 +135,26 @@ def import_capture(s: Any, capture: Path, t_run: list[int]) -> int:
     window. Returns the frames imported."""
     writer = s.writer
     after = getattr(s, "handover_wall_ns", None)
-    n_total = 0
-    blocks = []
+    n_total, last_ns = 0, None
     try:
-        for b in iter_blocks(capture, after_ns=after):
-            blocks.append(b)
+        for n, first, last, payload in iter_blocks(capture, after_ns=after):
+            writer.capture_block(first, last, n, payload)
+            n_total, last_ns = n_total + n, last
+            if t_run[0] <= first < (t_run[1] or first + 1):
+                dlc = round((len(payload) - 11 * n) / n)  # 11 header bytes a frame: every loop frame has 8
+                writer.traffic[dlc] = writer.traffic.get(dlc, 0) + n
     except (OSError, ValueError, RecordingError) as exc:  # what came before the bad block is kept
-        writer.event(time.time_ns(), "capture_unreadable", path=str(capture), reason=str(exc),
-                     blocks_kept=len(blocks))
-    for n, first, last, payload in blocks:
-        writer.capture_block(first, last, n, payload)
-        n_total += n
-        if t_run[0] <= first < (t_run[1] or first + 1):
-            dlc = round((len(payload) - 11 * n) / n)  # the header is 11 bytes a frame: every loop frame is 8
-            writer.traffic[dlc] = writer.traffic.get(dlc, 0) + n
-    for t_ns, fid, data in iter_control(capture):
-        if after is not None and t_ns < after:
-            continue
-        writer.control_frame(t_ns, fid, data)
-        s.observe(t_ns, fid, data)
+        writer.event(time.time_ns(), "capture_unreadable", path=str(capture), reason=str(exc), frames_kept=n_total)
+    s.importing = True
+    try:
+        for t_ns, fid, data in iter_control(capture):
+            if after is not None and t_ns < after:
+                continue
+            writer.control_frame(t_ns, fid, data)
+            s.observe(t_ns, fid, data)
+    finally:
+        s.importing = False
     writer.event(time.time_ns(), "rig_capture_imported", frames=n_total, setpoints_by="plant-emulator")
     s.capture_imported = True
-    s.record_after_ns = blocks[-1][2] + 1 if blocks else (after or 0)
+    s.record_after_ns = last_ns + 1 if last_ns is not None else (after or 0)
     return n_total

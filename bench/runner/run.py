@@ -176,6 +176,7 @@ class _Session:
         self.record_after_ns = 0  # frames logged before this were recorded by the rig
         self.handover_wall_ns: int | None = None
         self.capture_imported = False
+        self.importing = False  # the rig's control-plane frames are being imported (node-state events)
         self.tap: _WireTap | None = None
 
     def send(self, frame: tuple[int, bytes]) -> None:
@@ -265,7 +266,7 @@ class _Session:
                 key = (hb.state, hb.fault_code)
                 if node == self.node_id and hb.state == "FAULT" and self.driver_fault is None:
                     self.driver_fault = (time.monotonic(), hb.fault_code)
-                if self._node_state.get(node) != key:
+                if self._node_state.get(node) != key and (self.record or self.importing):  # else: at import
                     self._node_state[node] = key
                     kind = ("driver_state" if node == self.node_id else
                             "plant_state" if node == self._plant_node else "node_state")

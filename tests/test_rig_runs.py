@@ -1,0 +1,68 @@
+"""Realtime runs in which the rig (plant emulator) runs the setpoint sequence and records the bus.
+
+Real processes on the host-local bus. Whatever the load, these assert on what the recording holds
+and on verdict categories, never on timing figures.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.profiles import load_profile
+from bench.protocol import Codec, frames
+from bench.recording import read_recording
+from bench.runner.run import RunOptions, run_on_bus
+from bench.transport import resolve_bus_config
+
+CODEC = Codec.load()
+
+
+def _run(tmp_path, sequencer: str, name: str = "sine", overrides=("duration_s=1.0",)):
+    prof = load_profile(name, list(overrides))
+    out = tmp_path / f"{sequencer}.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime", sequencer=sequencer))
+    return prof, outcome, read_recording(out)
+
+
+@pytest.mark.slow
+def test_the_rig_records_every_tick_and_sends_the_profiles_setpoints_in_step_with_them(tmp_path):
+    prof, outcome, rec = _run(tmp_path, "rig")
+    assert outcome.verdict in ("PASS", "FAIL", "INVALID"), outcome.aborted
+    kinds = [ev.get("kind") for _t, ev in rec.events]
+    assert "rig_capture_imported" in kinds and "bench_records" not in kinds
+    names = [CODEC.identify(f.arbitration_id)[0] for f in rec.frames]
+    first_sp = names.index("TorqueSetpoint")
+    enc = [frames.parse_encoder_feedback(CODEC, f.data).seq for f, n in zip(rec.frames[first_sp:], names[first_sp:])
+           if n == "EncoderFeedback"]
+    completed = outcome.aborted is None  # a run the host broke (INVALID) may end early: what it holds holds
+    assert len(enc) >= (prof.n_ticks if completed else 100)
+    assert all((b - a) & 0xFFFF == 1 for a, b in zip(enc, enc[1:]))  # every tick recorded, none twice
+    states = [ev["state"] for _t, ev in rec.events if ev.get("kind") == "driver_state"]
+    assert states[:2] == ["DISABLED", "ENABLED"]  # each change once, in order (the import and the live
+    assert all(a != b for a, b in zip(states, states[1:]))  # watch of the stop do not both write it)
+    assert ("FAULT", "ENABLED") not in set(zip(states, states[1:]))  # a latched fault never re-enables
+    if completed:
+        assert states[-1] == "DISABLED"
+    # setpoint k (k >= 1) was sent by the plant just before the encoder frame of tick k*m
+    m = prof.setpoint_decimation
+    tick0 = enc[0]
+    ahead = [frames.parse_encoder_feedback(CODEC, rec.frames[i + 1].data).seq
+             for i in range(first_sp + 1, len(names) - 1)
+             if names[i] == "TorqueSetpoint" and names[i + 1] == "EncoderFeedback"]
+    assert len(ahead) >= (prof.n_ticks // m - 1 if completed else 10)
+    assert all(((t - tick0) & 0xFFFF) % m == 0 for t in ahead)
+    metrics = outcome.report.metrics
+    assert metrics["setpoint_fidelity_max_nm"] <= 1e-3
+    if completed:
+        assert metrics["setpoints_missing"] == 0
+    assert metrics["bad_frames"] == 0
+    assert rec.topics.get("/can/DriverControl", 0) >= 2  # ENABLE (the bench's), DISABLE (heard by the plant)
+
+
+@pytest.mark.slow
+def test_the_bench_sequencer_still_runs_and_records_the_same_topics(tmp_path):
+    _prof, rig_outcome, rig = _run(tmp_path, "rig", "step", ("duration_s=0.3",))
+    _prof, bench_outcome, bench = _run(tmp_path, "bench", "step", ("duration_s=0.3",))
+    assert {rig_outcome.verdict, bench_outcome.verdict} <= {"PASS", "FAIL", "INVALID"}
+    assert set(rig.topics) == set(bench.topics)
+    assert "rig_capture_imported" not in [ev.get("kind") for _t, ev in bench.events]
