@@ -4,13 +4,14 @@ Default: side by side in one run, on the host-local bus (or -i/-c):
   1. the host's stall floor: how much a pinned busy loop with nothing of ours running is descheduled;
   2. the reference minimal two-process 5 kHz loop (a yardstick, not a product path): a plant that
      sends an 8-byte frame per tick and a driver that answers it, both blocking in ``recv`` with a
-     timeout, nothing else: how many ticks miss their deadline (answer not received before the next
-     tick began) and the latency;
+     timeout, nothing else (and the same two busy-polling, pinned, as the bench's children are): how
+     many ticks miss their deadline (answer not received before the next tick began) and the latency;
   3. ``--runs`` (default 5) realtime ``bench run`` of step and of sine (``--duration`` 3 s each):
-     median deadline_miss_pct, latency p50/p99, verdicts;
+     median deadline_miss_pct, latency p50/p99, bench CPU, verdicts; with ``--compare-sequencers``
+     interleaved with runs in which the bench sends the setpoints and records (``sequencer="bench"``);
   4. lockstep ticks per second.
 
-    python benchmarks/bench_realtime.py [--runs 5] [--duration 3] [-i IF -c CH]
+    python benchmarks/bench_realtime.py [--runs 5] [--duration 3] [--compare-sequencers] [-i IF -c CH]
     python benchmarks/bench_realtime.py --discrimination [--n 10]   # PASS/FAIL/INVALID per profile
     python benchmarks/bench_realtime.py --soak 600                   # RSS, misses per minute, stalls
     python benchmarks/bench_realtime.py --costs                      # CPU per tick of each process's work
@@ -64,15 +65,22 @@ def host_floor(seconds: float = 5.0) -> list[tuple[int, float, float, float]]:
     return rows
 
 
-def _ref_driver(cfg, stop) -> None:
+def _pin(cpu: int | None) -> None:
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu % (os.cpu_count() or 1)})
+
+
+def _ref_driver(cfg, stop, spin: bool = False) -> None:
+    _pin((os.cpu_count() or 1) - 1 if spin else None)
     with open_bus(cfg) as bus:
         while not stop.is_set():
-            fr = bus.recv(0.01)
+            fr = bus.recv(0.0 if spin else 0.01)
             if fr is not None and fr.arbitration_id == 0x100:
                 bus.send(0x101, fr.data)
 
 
-def _ref_plant(cfg, seconds: float, rate_hz: float, q) -> None:
+def _ref_plant(cfg, seconds: float, rate_hz: float, q, spin: bool = False) -> None:
+    _pin((os.cpu_count() or 1) - 2 if spin else None)
     dt = 1.0 / rate_hz
     with open_bus(cfg) as bus:
         time.sleep(0.5)  # let the driver join the group
@@ -87,7 +95,7 @@ def _ref_plant(cfg, seconds: float, rate_hz: float, q) -> None:
                 left = t_tick - time.monotonic()
                 if left <= 0:
                     break
-                fr = bus.recv(left)
+                fr = bus.recv(0.0 if spin else left)
                 if fr is not None and fr.arbitration_id == 0x101:
                     seq = int.from_bytes(fr.data[:4], "little")
                     now = time.monotonic()
@@ -100,13 +108,14 @@ def _ref_plant(cfg, seconds: float, rate_hz: float, q) -> None:
         q.put((100.0 * misses / (n_ticks - 1), lat))
 
 
-def reference_loop(seconds: float = 3.0, rate_hz: float = 5000.0, interface=None, channel=None):
-    """The minimal two-process loop on the same kind of bus: (deadline miss %, p50 us, p99 us)."""
+def reference_loop(seconds: float = 3.0, rate_hz: float = 5000.0, interface=None, channel=None, spin=False):
+    """The minimal two-process loop on the same kind of bus: (deadline miss %, p50 us, p99 us).
+    ``spin``: both busy-poll, pinned to the last two CPUs (as the bench's children are by default)."""
     cfg = resolve_bus_config(interface, channel)
     stop = mp.Event()
     q = mp.Queue()
-    drv = mp.Process(target=_ref_driver, args=(cfg, stop))
-    plant = mp.Process(target=_ref_plant, args=(cfg, seconds, rate_hz, q))
+    drv = mp.Process(target=_ref_driver, args=(cfg, stop, spin))
+    plant = mp.Process(target=_ref_plant, args=(cfg, seconds, rate_hz, q, spin))
     drv.start()
     plant.start()
     miss, lat = q.get()
@@ -118,9 +127,10 @@ def reference_loop(seconds: float = 3.0, rate_hz: float = 5000.0, interface=None
     return miss, pct(0.5), pct(0.99)
 
 
-def _run(name: str, overrides, out: Path, interface, channel, mode="realtime"):
+def _run(name: str, overrides, out: Path, interface, channel, mode="realtime", sequencer="rig"):
     prof = load_profile(name, overrides)
-    return run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode))
+    return run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode,
+                                       sequencer=sequencer))
 
 
 def side_by_side(args, tmp: Path) -> None:
@@ -129,19 +139,27 @@ def side_by_side(args, tmp: Path) -> None:
     for cpu, lost, g200, mx in host_floor():
         print(f"floor cpu{cpu}: pinned busy loop descheduled {lost:.2f} % of the time, "
               f"{g200:.1f} gaps > 200 us per s, longest {mx * 1e3:.2f} ms")
-    miss, p50, p99 = reference_loop(args.duration, interface=args.interface, channel=args.channel)
-    print(f"reference two-process loop: deadline_miss_pct {miss:.2f}, latency p50 {p50:.0f} us, p99 {p99:.0f} us")
+    for spin in (False, True):
+        miss, p50, p99 = reference_loop(args.duration, interface=args.interface, channel=args.channel, spin=spin)
+        print(f"reference two-process loop ({'busy-polling, pinned' if spin else 'blocking recv'}): "
+              f"deadline_miss_pct {miss:.2f}, latency p50 {p50:.0f} us, p99 {p99:.0f} us")
+    sequencers = ("rig", "bench") if args.compare_sequencers else ("rig",)
     for name in ("step", "sine"):
-        rows = []
-        for i in range(args.runs):
-            o = _run(name, [f"duration_s={args.duration}"], tmp / f"{name}-{i}.mcap", args.interface, args.channel)
-            m = o.report.metrics if o.report else {}
-            rows.append((m.get("deadline_miss_pct", float("nan")), m.get("latency_p50_us"), m.get("latency_p99_us"),
-                         m.get("host_stalls"), o.verdict))
-        med = statistics.median(r[0] for r in rows)
-        print(f"bench run {name} x{args.runs} ({args.duration:g} s): median deadline_miss_pct {med:.2f}; "
-              + "; ".join(f"{r[0]:.2f} % p50 {r[1] or float('nan'):.0f} p99 {r[2] or float('nan'):.0f} us "
-                          f"stalls {r[3]} {r[4]}" for r in rows))
+        rows: dict[str, list] = {q: [] for q in sequencers}
+        for i in range(args.runs):  # interleaved, so that both see the same host
+            for seq in sequencers:
+                o = _run(name, [f"duration_s={args.duration}"], tmp / f"{name}-{seq}-{i}.mcap", args.interface,
+                         args.channel, sequencer=seq)
+                m = o.report.metrics if o.report else {}
+                rows[seq].append((m.get("deadline_miss_pct", float("nan")), m.get("latency_p50_us"),
+                                  m.get("latency_p99_us"), m.get("host_stalls"), o.verdict,
+                                  o.timing.get("bench_cpu_pct")))
+        for seq, rs in rows.items():
+            med = statistics.median(r[0] for r in rs)
+            print(f"bench run {name} (setpoints and recording by the {seq}) x{args.runs} ({args.duration:g} s): "
+                  f"median deadline_miss_pct {med:.2f}; "
+                  + "; ".join(f"{r[0]:.2f} % p50 {r[1] or float('nan'):.0f} p99 {r[2] or float('nan'):.0f} us "
+                              f"stalls {r[3]} bench CPU {r[5] or float('nan'):.1f} % {r[4]}" for r in rs))
     o = _run("sine", [], tmp / "lockstep.mcap", args.interface, args.channel, mode="lockstep")
     print(f"lockstep sine: {o.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s")
     print(f"# loadavg after {open('/proc/loadavg').read().split()[:3]}")
@@ -288,6 +306,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--discrimination", action="store_true")
+    ap.add_argument("--compare-sequencers", action="store_true",
+                    help="also run each profile with the bench sending the setpoints and recording (the old way)")
     ap.add_argument("--n", type=int, default=10, help="--discrimination: runs per profile and controller")
     ap.add_argument("--profiles", default=",".join(p for p in SHIPPED if p in list_profiles()))
     ap.add_argument("--soak", type=float, default=None, metavar="SECONDS")

@@ -207,8 +207,9 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
             answered = False
             if capture is not None:
                 capture.loop_ns, capture.tick = int((t0 + now) * 1e9), max(rel, 0)
-                if n_profile is not None and rel >= n_profile:
+                if n_profile is not None and rel >= n_profile and not capture.flags & FLAG_DONE:
                     capture.flags |= FLAG_DONE
+                    capture.done_ns = capture.loop_ns  # the end of the judged window
                 capture.commit()
             n += 1
             if measuring:

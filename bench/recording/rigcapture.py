@@ -12,7 +12,8 @@ the file even if the plant is killed (at most the frames of the tick in progress
 - header (:data:`HEADER`): magic, the committed end offset, the open block's offset, the plant's last
   loop instant and the last driver heartbeat it heard (``time.monotonic_ns()``), the offset from the
   monotonic to the wall clock, that heartbeat's payload, the emulated tick count and flags
-  (:data:`FLAG_STARTED`: setpoint 0 seen; :data:`FLAG_DONE`: the profile ran to its end);
+  (:data:`FLAG_STARTED`: setpoint 0 seen; :data:`FLAG_DONE`: the profile ran to its end), and the
+  loop instant of the tick that ended the profile (the end of the judged window);
 - blocks, each :data:`BLOCK` (frame count, payload bytes, first and last log time) followed by a
   ``/can/capture`` payload (:func:`bench.recording.writer.pack_capture` format): every frame the
   plant heard or sent, in the order it handled them, wall-clock log times.
@@ -36,8 +37,9 @@ from pathlib import Path
 from bench.errors import RecordingError
 
 MAGIC = b"SEARIG1\0"
-#: magic, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns, heartbeat, tick, flags
-HEADER = struct.Struct("<8sQQqqq8sII")
+#: magic, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns, heartbeat, tick, flags,
+#: the loop instant of the tick that ended the profile (0 until then)
+HEADER = struct.Struct("<8sQQqqq8sIIq")
 BLOCK = struct.Struct("<IIqq")  # frames, payload bytes, first log time, last log time
 _FRAME = struct.Struct("<qHB")
 FLAG_STARTED = 1
@@ -74,6 +76,7 @@ class RigCaptureWriter:
         self.driver_hb = b"\0" * 8
         self.tick = 0
         self.flags = 0
+        self.done_ns = 0
         self.commit()
 
     def add(self, mono_s: float, arbitration_id: int, data: bytes) -> None:
@@ -116,7 +119,7 @@ class RigCaptureWriter:
         """Make everything added so far, and the status fields, visible in the file."""
         self._close_block()
         HEADER.pack_into(self._mm, 0, MAGIC, self._end, max(self._block, 0), self.loop_ns, self.driver_hb_ns,
-                         self._wall_offset_ns, self.driver_hb, self.tick, self.flags)
+                         self._wall_offset_ns, self.driver_hb, self.tick, self.flags, self.done_ns)
 
     def close(self) -> None:
         """Commit, shrink the file to what was written and close it."""
@@ -140,6 +143,7 @@ class RigStatus:
     tick: int
     started: bool
     done: bool
+    done_mono_s: float
 
 
 def read_status(path: Path) -> RigStatus | None:
@@ -151,11 +155,11 @@ def read_status(path: Path) -> RigStatus | None:
         return None
     if len(raw) < HEADER.size:
         return None
-    magic, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags = HEADER.unpack(raw)
+    magic, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags, done_ns = HEADER.unpack(raw)
     if magic != MAGIC:
         raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
     return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),
-                     bool(flags & FLAG_DONE))
+                     bool(flags & FLAG_DONE), done_ns * 1e-9)
 
 
 def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[int, int, int, bytes]]:

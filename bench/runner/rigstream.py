@@ -31,6 +31,8 @@ from bench.recording.rigcapture import iter_blocks, iter_control, read_status
 
 #: how often the bench looks at the rig while the run goes (its only wake-ups)
 POLL_S = 0.01
+#: the bench sleeps this long between configuring the driver and sending setpoint 0
+SETTLE_S = 0.05
 #: how long the driver may take to report ENABLED after the ENABLE frame
 ENABLE_WAIT_S = 1.0
 
@@ -60,9 +62,16 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
     if s.tap is not None:
         s.tap.record = False
     s.handover_wall_ns = time.time_ns()
-    s.send(bf.setpoint(0))
+    # Let the loops run alone before the profile starts: while the bench configured the driver it took
+    # every frame off the bus, and on a CPU shared with a busy-polling loop the scheduler paid it back
+    # in ~4 ms slices every 8 ms (measured), which reached into the first ticks of the judged window.
+    time.sleep(SETTLE_S)
+    # straight onto the bus: the bench's send first takes every queued frame off the socket, here the
+    # settle's (the plant has them), work that would again land on a loop's CPU at t = 0
+    s.bus.send(*bf.setpoint(0))
     t0 = s.t_profile_mono = time.monotonic()
-    s.send(bf.control("ENABLE"))
+    s.t_first_setpoint = time.time()
+    s.bus.send(*bf.control("ENABLE"))
     cpu0 = time.process_time()
     n_ticks = profile.n_ticks
     give_up = t0 + 1.5 * profile.duration_s + 2.0
@@ -95,8 +104,9 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
             break
         if now > give_up:
             raise RunError(f"the plant emulator ran {st.tick} of {n_ticks} ticks in {now - t0:.1f} s")
-    s.t_stream_end_mono = time.monotonic()
-    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (s.t_stream_end_mono - t0)
+    # the judged window ends where the plant ended the profile, not when the bench woke to see it
+    s.t_stream_end_mono = st.done_mono_s if st.done_mono_s > t0 else time.monotonic()
+    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
     if hb is not None:  # what the driver said last (ENABLED): the stop that follows waits for a change
         s.heartbeats[s.node_id] = hb
     s.bus.drain()  # the frames queued while the bench slept: the plant recorded them
