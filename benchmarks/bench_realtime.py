@@ -30,6 +30,7 @@ from pathlib import Path
 
 from bench.profiles import list_profiles, load_profile
 from bench.recording import read_recording
+from bench.recording.reader import stream_recording
 from bench.report.judge import MISSES_EVENT, STALL_EVENT
 from bench.runner.run import RunOptions, run_on_bus
 from bench.transport import open_bus, resolve_bus_config
@@ -187,7 +188,10 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def soak(args, tmp: Path) -> None:
+def _soak_child(seconds: float, out: Path, interface, channel, q) -> None:
+    """One realtime sine of ``seconds`` in its own process: its RSS every 10 s and at its peak."""
+    import resource
+
     samples: list[tuple[float, float]] = []
     done = threading.Event()
     t0 = time.monotonic()
@@ -196,17 +200,37 @@ def soak(args, tmp: Path) -> None:
         while not done.wait(10.0):
             samples.append((time.monotonic() - t0, _rss_mb()))
 
-    th = threading.Thread(target=sample, daemon=True)
-    th.start()
-    out = tmp / "soak.mcap"
-    o = _run("sine", [f"duration_s={args.soak}"], out, args.interface, args.channel)
-    t_end = time.monotonic()
+    threading.Thread(target=sample, daemon=True).start()
+    o = _run("sine", [f"duration_s={seconds}"], out, interface, channel)
     done.set()
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    q.put((o.verdict, o.report.invalid_reason if o.report else o.aborted, o.finished_s, time.monotonic() - t0,
+           samples, peak_mb))
+
+
+def _soak_one(seconds: float, out: Path, args):
+    q = mp.Queue()
+    p = mp.Process(target=_soak_child, args=(seconds, out, args.interface, args.channel, q))
+    p.start()
+    res = q.get()
+    p.join()
+    return res
+
+
+def soak(args, tmp: Path) -> None:
+    """A 10-s and an ``--soak`` s realtime sine, each in a fresh process (max RSS is per process)."""
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} loadavg {open('/proc/loadavg').read().split()[:3]}")
+    short = _soak_one(10.0, tmp / "short.mcap", args)
+    out = tmp / "soak.mcap"
+    verdict, why, finished_s, wall_s, samples, peak_mb = _soak_one(args.soak, out, args)
     for t, mb in samples:
         print(f"t {t:7.1f} s  bench RSS {mb:7.1f} MB")
-    print(f"verdict {o.verdict} {o.report.invalid_reason if o.report else o.aborted}; run + recording + judge "
-          f"{t_end - t0:.1f} s")
-    rec = read_recording(out)
+    print(f"10 s run: {short[0]}, bench max RSS {short[5]:.1f} MB, recording finished {short[2] or float('nan'):.2f} s "
+          f"after the stream")
+    print(f"{args.soak:g} s run: {verdict} ({why}); bench max RSS {peak_mb:.1f} MB (+{peak_mb - short[5]:.1f} MB), "
+          f"recording finished {finished_s or float('nan'):.2f} s after the stream; run + recording + judge "
+          f"{wall_s:.1f} s")
+    rec = stream_recording(out)  # events only: the frames stay in the file
     per_min: dict[int, int] = {}
     stalls: dict[int, int] = {}
     for _t, ev in rec.events:

@@ -78,8 +78,8 @@ def emulate(
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec = Codec.load()
     plant = PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
-    if mode != "realtime" and (capture is not None or sequence_tag is not None):
-        raise ConfigError("--capture and --sequence-tag are for realtime runs", field="--mode")
+    if mode != "realtime" and capture is not None:
+        raise ConfigError("--capture is for realtime runs (a lockstep run is recorded by the bench)", field="--mode")
     cap = None
     if capture is not None:  # sized for the profile (about 6 frames of ~20 bytes per tick); grows if needed
         cap = RigCaptureWriter(capture, loop_ids=loop_frame_ids(codec, driver_node_id),
@@ -99,7 +99,7 @@ def emulate(
             else:
                 stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
                                      setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
-                                     spin=spin)
+                                     spin=spin, sequencer=seq)
         finally:
             write_run_log(bus, fault_log)
             if cap is not None:

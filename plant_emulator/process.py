@@ -242,8 +242,13 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
 
 def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *, n_ticks: int,
                  setpoint_period_ticks: int, gate_setpoints: bool = True, stall_timeout_s: float = 10.0,
-                 clock: Callable[[], float] = time.monotonic, spin: bool = False) -> PlantLoopStats:
-    """Advance tick by tick, gated by the driver's commands (and the bench's setpoints)."""
+                 clock: Callable[[], float] = time.monotonic, spin: bool = False,
+                 sequencer: Any = None) -> PlantLoopStats:
+    """Advance tick by tick, gated by the driver's commands (and the bench's setpoints).
+
+    ``sequencer`` (:class:`~plant_emulator.rigside.SetpointSequencer`): the plant sends setpoints 1, 2,
+    ... itself, setpoint k just before the encoder frame of tick k*m (the bench sends setpoint 0, which
+    still gates tick 0): the bench is no longer a third process in every m-th round trip."""
     stats = PlantLoopStats("lockstep")
     codec = plant.codec
     cmd_id = plant.command_frame_id
@@ -270,16 +275,22 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 setpoints_seen += 1
             elif fr.arbitration_id == grant_id:
                 observer.valid("SessionGrant", node, fr.data)
+                if sequencer is not None:
+                    sequencer.on_frame(fr.arbitration_id, fr.data)
             elif fr.arbitration_id == cmd_id:
                 plant.on_frame(fr.arbitration_id, fr.data, plant.t_s)
             _send_all(bus, plant.heartbeat(clock() - t0))
         return True
 
     for n in range(n_ticks):
-        if gate_setpoints and n % setpoint_period_ticks == 0:
+        if n % setpoint_period_ticks == 0:
             k = n // setpoint_period_ticks
-            if not wait(lambda: setpoints_seen > k, f"setpoint {k}"):
+            if sequencer is not None and k > 0:
+                _send_all(bus, [sequencer.due(n)])  # this plant's own: in order before the encoder frame
+            elif gate_setpoints and not wait(lambda: setpoints_seen > k, f"setpoint {k}"):
                 break
+            if sequencer is not None and k == 0:
+                sequencer.started()
         plant.last_command_seq = None
         _send_all(bus, plant.emit())
         seq = n & 0xFFFF

@@ -82,14 +82,14 @@ def test_watchdog_tripped_by_a_rig_stall_is_invalid_not_a_driver_fault(tmp_path)
     frozen: list[int] = []
 
     def hook(frac: float, pids: dict[str, int]) -> None:
-        if frac > 0.2 and not frozen:
+        if frac > 0.1 and not frozen:
             pid = pids["plant-emulator"]
             frozen.append(pid)
             os.kill(pid, signal.SIGSTOP)
             threading.Timer(0.2, os.kill, (pid, signal.SIGCONT)).start()  # the stall ends on its own
 
     out = tmp_path / "stall.mcap"
-    for _attempt in range(3):  # a run the host broke before the freeze says so (INVALID): only then again
+    for _attempt in range(5):  # a run the host broke before the freeze says so (INVALID): only then again
         outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime", hook=hook))
         if frozen or outcome.verdict != "INVALID":
             break

@@ -3,7 +3,9 @@
 A killed writer leaves the header, schemas, channels, metadata, attachments and every chunk it had
 flushed (the writer flushes a chunk every 64 kB, well under 100 ms of a 5 kHz run), but no summary,
 index or footer. This reads the file record by record up to the first damaged byte and writes
-everything it could read to a new, finished file, with a ``recovered`` event saying how much.
+everything it could read to a new, finished file, with a ``recovered`` event saying how much. In a
+realtime run the rig records the streaming window (bench/runner/rigstream.py): its capture, left
+beside the recording (``RUN.mcap.rig``) when the bench was killed, is added after the bench's frames.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from bench.errors import RecordingError
-from bench.recording.writer import EVENTS_TOPIC
+from bench.recording.writer import CAPTURE_TOPIC, EVENTS_TOPIC, RAW_TOPIC
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,35 @@ class RecoveryResult:
     channels: int
     truncated: bool
     reason: str
+
+
+def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: dict[int, int],
+                     messages: list[Message]) -> int:
+    """A realtime run's frames recorded by the rig (``<src>.rig``, see bench.recording.rigcapture) after
+    the last frame the bench itself recorded: added as /can/capture and /can/raw messages. Returns how
+    many frames were added."""
+    from bench.recording.rigcapture import iter_blocks, iter_control, rig_capture_path
+
+    rig = rig_capture_path(src)
+    by_topic = {c.topic: cid[old] for old, c in channels.items()}
+    cap_ch, raw_ch = by_topic.get(CAPTURE_TOPIC), by_topic.get(RAW_TOPIC)
+    if not rig.exists() or cap_ch is None:
+        return 0
+    frame_ids = {old for old, c in channels.items() if c.topic in (CAPTURE_TOPIC, RAW_TOPIC)}
+    after = max((m.publish_time if m.channel_id in frame_ids else 0 for m in messages), default=0) + 1
+    n = 0
+    try:
+        for k, first, last, payload in iter_blocks(rig, after_ns=after):
+            w.add_message(cap_ch, first, payload, last, 0)
+            n += k
+        if raw_ch is not None:
+            for t, fid, data in iter_control(rig):
+                if t >= after:
+                    w.add_message(raw_ch, t, b'{"id":%d,"dlc":%d,"data":"%s"}' % (fid, len(data), data.hex().encode()),
+                                  t, 0)
+    except (RecordingError, OSError, ValueError):  # what was added before the damage stays
+        pass
+    return n
 
 
 def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
@@ -79,8 +110,11 @@ def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
                 w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
                 last_t = max(last_t, m.log_time)
                 kept += 1
+        rig = _add_rig_capture(w, src, channels, cid, messages)
+        kept += rig
         if events_ch is not None:
-            note = {"kind": "recovered", "from": str(src), "messages": kept, "truncated": truncated, "reason": reason}
+            note = {"kind": "recovered", "from": str(src), "messages": kept, "truncated": truncated, "reason": reason,
+                    "rig_capture_frames": rig}
             w.add_message(events_ch, last_t, json.dumps(note).encode(), last_t, 0)
         for md in metadata:
             w.add_metadata(md.name, dict(md.metadata))

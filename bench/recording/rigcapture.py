@@ -49,6 +49,12 @@ BLOCK_FRAMES = 512
 _GROW = 4 << 20
 
 
+def rig_capture_path(recording: Path) -> Path:
+    """Where the rig's capture of the run recorded to ``recording`` is kept until the bench has copied
+    it in (``bench recover`` takes it from there when the bench was killed)."""
+    return recording.with_name(recording.name + ".rig")
+
+
 def control_path(path: Path) -> Path:
     """Where the control-plane frames of capture ``path`` are appended."""
     return path.with_name(path.name + ".control")

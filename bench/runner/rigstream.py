@@ -13,9 +13,11 @@ Why (measured, ``benchmarks/bench_realtime.py``): a bench that woke for each of 
 second and received ~12,800 frames per second took its CPU time from the two busy-polling loop
 processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline misses of a run.
 
-Not used (the bench streams as before) for lockstep runs, ``--attach`` (no plant emulator), profiles
-with faults (injected on the bench's or the children's paths around the bench's own stream; process
-faults are timed by the bench) and ``--live`` (the live view feeds on the frames the bench hears).
+Not used (the bench streams as before) with ``--attach`` (no plant emulator), for profiles with faults
+(injected on the bench's or the children's paths around the bench's own stream; process faults are
+timed by the bench) and with ``--live`` (the live view feeds on the frames the bench hears). In
+lockstep the plant sends the setpoints (the bench is then not a third process in every m-th round
+trip) and the bench records, as before.
 """
 
 from __future__ import annotations
@@ -38,9 +40,17 @@ ENABLE_WAIT_S = 1.0
 
 
 def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
-    """Whether the plant emulator sends the setpoints and records the run (see the module doc)."""
-    return (sequencer == "rig" and mode == "realtime" and not attach and not profile.faults
-            and live is None)
+    """Whether the plant emulator sends the setpoints (see the module doc): realtime and lockstep runs
+    with their own children and no faults; realtime runs watched ``--live`` keep the bench's stream."""
+    if sequencer != "rig" or attach or profile.faults:
+        return False
+    return mode == "lockstep" or (mode == "realtime" and live is None)
+
+
+def rig_records(mode: str, sequences: bool) -> bool:
+    """Whether the plant emulator records the run: a realtime run it sequences (a lockstep run is
+    recorded by the bench, whose recording is the offline simulator's frame for frame)."""
+    return sequences and mode == "realtime"
 
 
 def _driver_heartbeat(s: Any, status: Any) -> Any:

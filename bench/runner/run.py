@@ -47,6 +47,7 @@ from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec, frames
 from bench.recording.writer import RunWriter
 from bench.recording.amend import add_metrics
+from bench.recording.rigcapture import control_path, rig_capture_path
 from bench.report.judge import TIMING_EVENT, Report, judge_recording
 from bench.procutil import NoGC, SigintLatch, Stall
 from bench.runner import rigstream, rigtime
@@ -334,7 +335,7 @@ def flush_recording(writer: RunWriter) -> None:
 
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
                 fault_files: dict[str, tuple[Path, Path]] | None = None,
-                driver_stats_path: Path | None = None) -> tuple[list[str], list[str]]:
+                driver_stats_path: Path | None = None, rig_sequences: bool = False) -> tuple[list[str], list[str]]:
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
@@ -348,10 +349,13 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
         if fault_files and node in fault_files:
             ff, log = fault_files[node]
             args += ["--faults", str(ff), "--fault-log", str(log)]
-    realtime = opts.mode == "realtime"  # lockstep waits on each other: polling would only steal CPU
-    if realtime and opts.spin in ("plant", "both"):
+    # Lockstep: the plant and the driver wait on each other; when the bench is in the loop too (it sends
+    # the setpoints) a polling pair would take its CPU; when the plant sends them (rig_sequences) polling
+    # removes two wake-ups a tick (measured: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host)
+    spins = opts.mode == "realtime" or (rig_sequences and (os.cpu_count() or 1) >= 2)
+    if spins and opts.spin in ("plant", "both"):
         plant.append("--spin")
-    if realtime and opts.spin in ("driver", "both"):
+    if spins and opts.spin in ("driver", "both"):
         driver.append("--spin")
     ncpu = os.cpu_count() or 1
     if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
@@ -388,8 +392,10 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
     # asking one driver for a session at once each know which grant is theirs
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
-    by_rig = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
-    capture = workdir / "rig.capture"
+    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
+    by_rig = rigstream.rig_records(opts.mode, rig_seq)  # the rig also records (realtime)
+    # beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
+    capture = rig_capture_path(Path(opts.output))
     try:
         raw_bus = open_bus(opts.bus)
         tap = _WireTap(raw_bus, writer)
@@ -406,9 +412,11 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if not opts.attach:
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
-                                                  driver_stats_path)
+                                                  driver_stats_path, rig_seq)
+            if rig_seq:
+                plant_args += ["--sequence-tag", str(tag)]
             if by_rig:
-                plant_args += ["--capture", str(capture), "--sequence-tag", str(tag)]
+                plant_args += ["--capture", str(capture)]
             children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
             if opts.driver_exe:
                 writer.event(time.time_ns(), "driver_child", program=str(opts.driver_exe))
@@ -427,7 +435,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
         with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
             if opts.mode == "lockstep":
-                _stream_lockstep(s, bf, profile, opts, progress)
+                _stream_lockstep(s, bf, profile, opts, progress, rig_seq)
             elif by_rig:
                 rigstream.stream_by_rig(s, bf, profile, capture, progress)
             else:
@@ -465,6 +473,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     with SigintLatch() as latch:
         timing, invalid = _finish_recording(opts, profile, writer, s, aborted, fault_files, stats_path,
                                             driver_stats_path, workdir, t_run)
+    if s is not None and s.capture_imported:  # it is in the recording now
+        for p in (capture, control_path(capture)):
+            p.unlink(missing_ok=True)
     if latch.fired:  # after the run: the recording is finished; not judged
         return RunOutcome(Path(opts.output), None, timing, "interrupted (Ctrl-C)")
     end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
@@ -634,7 +645,10 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
-def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOptions, progress) -> None:
+def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOptions, progress,
+                     rig_sequences: bool = False) -> None:
+    """Setpoint 0, then (unless the plant sends them, ``rig_sequences``) setpoint k once the command
+    for tick k*m - 1 is on the bus; until every tick's command was heard."""
     m = bf.setpoint_period_ticks
     n_ticks = profile.n_ticks
     s.send(bf.control("ENABLE"))
@@ -650,7 +664,7 @@ def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOp
             last_seen = s.last_cmd_seq
             done_ticks += 1
             t_last = time.monotonic()
-            if done_ticks % m == 0 and done_ticks < n_ticks:
+            if done_ticks % m == 0 and done_ticks < n_ticks and not rig_sequences:
                 s.send(bf.setpoint(done_ticks // m))
             if progress is not None and done_ticks % 100 == 0:
                 progress(done_ticks / n_ticks)
