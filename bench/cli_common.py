@@ -1,7 +1,7 @@
 """Options and error handling shared by the ``bench``, ``motor-driver`` and ``plant-emulator`` CLIs.
 
-Library code raises :class:`bench.errors.BenchError` / :class:`plant_emulator.errors.PlantError`;
-only here do they become messages on stderr and exit codes:
+Library code raises :class:`bench.errors.BenchError` (the plant emulator's ``PlantError`` is a branch of
+that one tree); only here do they become messages on stderr and exit codes:
 
 - 0: the run passed every limit; 1: a limit failed; 2: invalid input (profile, option, DBC, file);
 - 3: the run could not complete (a child died, a node did not answer, interrupted, bus failure);
@@ -17,8 +17,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from bench.errors import BenchError, ConfigError, ProtocolError, RecordingError, RunError, TransportError
-from plant_emulator.errors import PlantError
+from bench.errors import BenchError, RunError, TransportError
 
 EXIT_PASS, EXIT_FAIL, EXIT_INVALID, EXIT_ABORTED, EXIT_RUN_INVALID = 0, 1, 2, 3, 4
 
@@ -34,11 +33,9 @@ PortOpt = Annotated[int | None, typer.Option("--port", help="host-local bus UDP 
 
 def exit_code_for(exc: BaseException) -> int:
     """The exit code of an error raised by the library."""
-    if isinstance(exc, (ConfigError, ProtocolError, RecordingError, PlantError)):
-        return EXIT_INVALID
     if isinstance(exc, (RunError, TransportError)):
         return EXIT_ABORTED
-    return EXIT_INVALID
+    return EXIT_INVALID  # ConfigError, ProtocolError, RecordingError, PlantError (plant_emulator.errors), ...
 
 
 def handle_errors(fn: F) -> F:
@@ -48,7 +45,7 @@ def handle_errors(fn: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except (BenchError, PlantError) as exc:
+        except BenchError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(exit_code_for(exc)) from None
         except KeyboardInterrupt:

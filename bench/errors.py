@@ -1,5 +1,7 @@
 """The bench's error tree: one base class, one shallow level below it.
 
+The plant emulator's ``PlantError`` (``plant_emulator/errors.py``) is one more branch under ``BenchError``.
+
 Library code raises these; only the CLI turns them into exit codes (2 for invalid input).
 """
 
