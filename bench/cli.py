@@ -71,7 +71,8 @@ def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json
         sweep: Annotated[list[str] | None, typer.Option("--sweep", help="KEY=V1,V2,... (repeatable; every combination, one vectorised batch, no recording)")] = None) -> None:
     """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
     from bench.profiles import load_profile
-    from bench.sim.offline import default_output, simulate
+    from bench.recording.metadata import default_output
+    from bench.sim.offline import simulate
 
     prof = load_profile(profile, set_ or ())
     if sweep:
@@ -109,7 +110,7 @@ def run(
     """Run PROFILE over CAN: plant emulator and motor driver as child processes (or --attach), recorded and judged."""
     from bench.profiles import load_profile
     from bench.runner.run import RunOptions, run_on_bus
-    from bench.sim.offline import default_output
+    from bench.recording.metadata import default_output
 
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)

@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 from bench.cli import app
 from bench.profiles import load_profile
 from bench.protocol import Codec
-from bench.sim.offline import recording_metadata, simulate
+from bench.recording.metadata import recording_metadata
+from bench.sim.offline import simulate
 
 CODEC = Codec.load()
 

@@ -26,7 +26,8 @@ from bench.protocol import Codec, frames
 from bench.recording import read_recording
 from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT, judge_recording
 from bench.runner.run import RunOptions, run_on_bus
-from bench.sim.offline import recording_metadata, simulate
+from bench.recording.metadata import recording_metadata
+from bench.sim.offline import simulate
 from bench.transport import open_bus, resolve_bus_config
 
 CODEC = Codec.load()

@@ -15,14 +15,13 @@ from typing import Any
 from bench.errors import RecordingError
 from bench.profiles import Limit, Profile, load_profile_text
 from bench.protocol import Codec
+from bench.recording.metadata import DBC_ATTACHMENT, PROFILE_ATTACHMENT
 from bench.recording.reader import Recording, stream_recording
 from bench.recording.writer import RunWriter
 from bench.report.metrics import compute_metrics
 from bench.report.plots import plot_run
 from bench.report.series import RunSeries, extract_series
 
-PROFILE_ATTACHMENT = "profile.yaml"
-DBC_ATTACHMENT = "sea_bench.dbc"
 TIMING_EVENT = "timing"
 #: realtime runs (see bench/runner/run.py): a loop gap of a node (``process``, ``t_run_s`` from the
 #: profile's start, ``duration_s``); the plant's missed ticks (``ranges`` of [first tick, count]);

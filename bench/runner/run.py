@@ -55,7 +55,7 @@ from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
 from bench.runner.timing import traffic_from_counts
 from bench.session import BenchFrames
-from bench.sim.offline import recording_metadata
+from bench.recording.metadata import recording_metadata
 from bench.transport import Bus, BusConfig, open_bus
 
 LOCKSTEP_TIMEOUT_S = 10.0  # the bench's own lockstep stall detection

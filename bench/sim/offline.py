@@ -13,15 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from bench import __version__
 from bench.driver.core import DriverConfig, DriverCore
 from bench.errors import RunError
-from bench.profiles import Profile, profile_to_dict
+from bench.profiles import Profile
 from bench.protocol import Codec, frames
+from bench.recording.metadata import recording_metadata
 from bench.recording.writer import RunWriter
-from bench.report.judge import DBC_ATTACHMENT, PROFILE_ATTACHMENT, judge_and_close
+from bench.report.judge import judge_and_close
 from bench.session import PARAM_ORDER, BenchFrames
 from plant_emulator.core import PlantConfig, PlantCore
 
@@ -69,27 +67,6 @@ class SimOutcome:
     driver_state: str
     param_results: dict[str, str]
     report: Any = None
-
-
-def recording_metadata(profile: Profile, codec: Codec, *, mode: str, transport: str) -> tuple[dict, dict]:
-    """Metadata records and attachments every bench recording carries."""
-    import cantools
-    import mcap
-    import numpy
-
-    profile_yaml = yaml.safe_dump(profile_to_dict(profile), sort_keys=False).encode()
-    meta = {
-        "run": {"mode": mode, "transport": transport, "profile": profile.name,
-                "protocol_version": str(codec.protocol_version)},
-        "profile": {"name": profile.name, "source": str(profile.source), "yaml": profile_yaml.decode()},
-        "versions": {"sea_bench": __version__, "cantools": cantools.__version__,
-                     "mcap": getattr(mcap, "__version__", "?"), "numpy": numpy.__version__},
-    }
-    attachments = {
-        PROFILE_ATTACHMENT: ("application/yaml", profile_yaml),
-        DBC_ATTACHMENT: ("text/plain", codec.dbc_text.encode()),
-    }
-    return meta, attachments
 
 
 class _BenchListener:
@@ -172,13 +149,3 @@ def _drain(events: list) -> list:
     out = list(events)
     events.clear()
     return out
-
-
-def default_output(profile: Profile, mode: str, directory: str | Path = "runs") -> Path:
-    """``runs/<profile>-<mode>-<UTC time>.mcap`` (the directory is created)."""
-    import datetime
-
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    return d / f"{profile.name}-{mode}-{stamp}.mcap"
