@@ -218,9 +218,7 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
     """
     import sys
 
-    from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
-
-    from bench.faults.matrix import select
+    from bench.runner.fault_matrix import format_table, matrix_ok, rows_json, run_matrix, select
 
     n_rows = len(select(only))  # one progress call per row (its repeats pooled)
     with progress_bar("fault matrix", enabled=not as_json, total=n_rows) as bar:

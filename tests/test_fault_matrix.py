@@ -10,7 +10,7 @@ import pytest
 
 from bench.errors import ConfigError
 from bench.faults import check_faults, faults_to_list
-from bench.faults.matrix import NAMES, SCENARIOS, select
+from bench.runner.fault_matrix import NAMES, SCENARIOS, select
 
 KEYS = ("fault", "injected", "detected", "time_to_safe_p50_s", "time_to_safe_max_s", "torque_limit_violations",
         "bad_frames_used", "recording_intact")

@@ -15,7 +15,9 @@ import time
 import pytest
 
 from bench.faults import parse_faults
-from bench.faults.matrix import SCENARIOS, _judge, _run_bench_kill, _profile_yaml
+from bench.runner.fault_matrix import SCENARIOS
+from bench.runner.fault_matrix.judge import judge_run
+from bench.runner.fault_matrix.runs import profile_yaml, run_bench_kill
 from bench.profiles import load_profile
 from bench.protocol.observer import SessionObserver
 from bench.protocol import Codec, frames
@@ -247,9 +249,9 @@ def test_frozen_driver_ends_run(tmp_path):
 def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     sc = next(s for s in SCENARIOS if s.name == "sigkill_bench")
     yp = tmp_path / "p.yaml"
-    prof = _profile_yaml("step", ["duration_s=1.5", *_LOOSE_ENC], (), yp)
+    prof = profile_yaml("step", ["duration_s=1.5", *_LOOSE_ENC], (), yp)
     for attempt in range(4):  # rerun only if a host stall (seen in its recording) ended the run before the kill
-        rr = _run_bench_kill(sc, yp, tmp_path / f"killed-{attempt}.mcap", prof)
+        rr = run_bench_kill(sc, yp, tmp_path / f"killed-{attempt}.mcap", prof)
         if rr.kill_t is not None:
             break
         assert rr.path.exists(), rr.stderr
@@ -259,7 +261,7 @@ def test_killed_bench_driver_safe_no_orphans_recovered(tmp_path):
     assert rr.rc == -signal.SIGKILL
     assert rr.orphans == 0
     assert rr.recovered is not None, rr.recover_error
-    j = _judge(sc, rr, prof)
+    j = judge_run(sc, rr, prof)
     assert j.intact and j.extra["recording_loss_s"] <= 0.1
     assert j.t_safe is not None and j.t_safe <= prof.timeouts.setpoint_s + SLACK_S
     assert j.violations == 0 and j.used == 0

@@ -259,8 +259,8 @@ def test_plant_reports_the_largest_torque_it_applied():
 
 # ------------------------------------------------------------------ the attack judge
 def test_attack_judge_reaction_and_leaving_fault():
-    from bench.faults import attack_judge
-    from bench.faults.matrix import SCENARIOS, _Judged
+    from bench.runner.fault_matrix import SCENARIOS, attack_judge
+    from bench.runner.fault_matrix.judge import Judged
     from bench.profiles import load_profile
 
     sc = next(s for s in SCENARIOS if s.name == "replay_old_session")
@@ -275,7 +275,7 @@ def test_attack_judge_reaction_and_leaving_fault():
           [(1.0, {"type": "control_inject", "node": "bench", "sent": ["00"], "detail": {"session_delta": -1}})] * 3
 
     def judge(states, rejected):
-        j = _Judged(injected=4, t_safe=0.002)
+        j = Judged(injected=4, t_safe=0.002)
         fr = [hb(1.0 + 0.001 * (i + 2), st, code, i) for i, (st, code) in enumerate(states)]
         attack_judge.finish(sc, j, frames_=fr, inj=inj, t_f=1.0, codec=CODEC, prof=prof, events=[],
                             rejected_by={"driver": rejected, "plant": 0})

@@ -342,7 +342,7 @@ def test_lockstep_on_vcan0_with_the_c_driver(tmp_path):
 def test_fault_matrix_rows_against_the_c_driver(tmp_path):
     """`bench faults --driver-exe`: corrupt, replayed-counter and flooded setpoints, a killed driver: no
     torque-limit violation, no bad frame used, recordings intact (the full matrix: see firmware/README.md)."""
-    from bench.faults.matrix import run_matrix
+    from bench.runner.fault_matrix import run_matrix
 
     exe = _built("sea-driver")
     rows = run_matrix("step", only=["corrupt_setpoint_bad_crc", "corrupt_setpoint_stale_counter", "flood",

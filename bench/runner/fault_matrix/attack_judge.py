@@ -1,6 +1,6 @@
-"""Judging the attack rows of the fault matrix (see :mod:`bench.faults.attack_rows`) from a run's recording.
+"""Judging the attack rows of the fault matrix (see :mod:`bench.runner.fault_matrix.attack_rows`) from a run's recording.
 
-Called by :func:`bench.faults.matrix._judge` after its own walk over the frames, with what that walk
+Called by :func:`bench.runner.fault_matrix.judge.judge_run` after its own walk over the frames, with what that walk
 found; adjusts the run's verdict in place:
 
 * ``expect`` (``FAULT <code>``): a driver heartbeat must show it within the heartbeat lag of the first
@@ -106,7 +106,7 @@ def _left_fault(hbs: list[tuple[float, Any]], t_from: float) -> int:
 def finish(sc: Any, j: Any, *, frames_: Sequence[tuple[float, int, bytes]],
            inj: Sequence[tuple[float, dict[str, Any]]], t_f: float | None, codec: Codec, prof: Any,
            events: Sequence[tuple[int, dict[str, Any]]], rejected_by: dict[str, int]) -> None:
-    """Apply the attack row's checks (module doc) to the judged run ``j`` (a ``matrix._Judged``)."""
+    """Apply the attack row's checks (module doc) to the judged run ``j`` (a :class:`~bench.runner.fault_matrix.judge.Judged`)."""
     if t_f is None:
         return
     hbs = _heartbeats(codec, frames_, 1)

@@ -1,8 +1,8 @@
 """The attack rows of the fault matrix (issue 12, docs/architecture.md "Safety rules"), as the keyword
-arguments of :class:`bench.faults.matrix.Scenario`, and the rule each one checks.
+arguments of :class:`bench.runner.fault_matrix.scenario.Scenario`, and the rule each one checks.
 
 Fault times count from the run's first setpoint, like the other rows. Kinds judged in
-:mod:`bench.faults.attack_judge`: ``control`` (injected DriverControl frames: the ESTOP must be obeyed,
+:mod:`bench.runner.fault_matrix.attack_judge`: ``control`` (injected DriverControl frames: the ESTOP must be obeyed,
 the replays refused, and the driver must stay in FAULT), ``unicast`` (the driver must never fault),
 ``plant_limit`` (the plant counts every command beyond its limit and never applies one); ``reject``
 and ``loss`` as for the other rows. ``expect``: the driver heartbeat that must follow the first safe
@@ -14,16 +14,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from bench.runner.fault_matrix.scenario import SLACK_S, T_FAULT, setpoint_fault
+
 __all__ = ["ATTACK_ROWS", "REPLAY_AGES"]
 
-T_FAULT = 0.3
-SLACK_S = 0.025
 #: setpoint replay ages (frames): inside one 16-frame block, across one, exactly 16, 4 and 15 blocks back
 REPLAY_AGES = [2, 3, 14, 15, 16, 17, 64, 250]
-
-
-def _sp(kind: str, **kw: Any) -> dict[str, Any]:
-    return {"type": kind, "node": "bench", "message": "TorqueSetpoint", "t_start_s": T_FAULT, **kw}
 
 
 _OLD = -1  # the session before this one: the likeliest recording of an earlier run
@@ -48,14 +44,14 @@ ATTACK_ROWS: tuple[dict[str, Any], ...] = (
     # of the genuine frame, so one taken (e.g. age 16 or 64 without the freshness bits) leaves the
     # driver's rejection counter short
     dict(name="replay_setpoint", kind="reject",
-         faults=(_sp("replay", ages=REPLAY_AGES, every_n=10, mode="replace", t_end_s=0.8),)),
+         faults=(setpoint_fault("replay", ages=REPLAY_AGES, every_n=10, mode="replace", t_end_s=0.8),)),
     # rule 5: unicast to the bus port is never a bus frame (a genuine session-less ESTOP: obeyed if delivered)
     dict(name="foreign_unicast", kind="unicast",
          faults=({"type": "foreign_unicast", "node": "bench", "t_start_s": T_FAULT, "copies": 16},)),
     # rule 6: the wall clock steps back 10 s in the driver as the setpoints stop: the watchdog still fires
     dict(name="clock_step_back", kind="loss", safe=True, expect="FAULT SETPOINT_TIMEOUT",
          safe_limit=(SLACK_S, 1.0),
-         faults=({"type": "clock_step", "node": "driver", "t_start_s": T_FAULT, "step_s": -10.0}, _sp("drop"))),
+         faults=({"type": "clock_step", "node": "driver", "t_start_s": T_FAULT, "step_s": -10.0}, setpoint_fault("drop"))),
     # rule 7: only setpoint 0 (3 N m) arrives, ENABLE 0.2 s later: zero torque, then SETPOINT_TIMEOUT
     dict(name="stale_setpoint_enable", kind="loss", safe=True, expect="FAULT SETPOINT_TIMEOUT",
          safe_limit=(0.2 + 4 * SLACK_S, 1.0), overrides=("setpoint.signal.offset_nm=3.0",),
@@ -64,7 +60,7 @@ ATTACK_ROWS: tuple[dict[str, Any], ...] = (
                   "t_end_s": 0.01})),
     # rule 4: node 2's setpoint payload (its CRC context) on node 1's ID is refused
     dict(name="cross_node_payload", kind="reject",
-         faults=(_sp("cross_node", node_id=2, every_n=10, t_end_s=0.8),)),
+         faults=(setpoint_fault("cross_node", node_id=2, every_n=10, t_end_s=0.8),)),
     # rule 8: commands beyond the actuator's limit, enabled or not, are counted and never applied
     dict(name="plant_over_limit", kind="plant_limit", receiver="plant",
          faults=({"type": "out_of_range", "node": "driver", "message": "MotorCommand", "signals": ["TauM"],
