@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bench.errors import ConfigError
-from bench.profiles._fields import Ctx
+from bench.validation import Ctx
 from bench.profiles.signals import (
     Chirp,
     Constant,

@@ -42,7 +42,7 @@ from typing import Any, ClassVar, Optional
 from bench.faults.spec import (
     ATTACK_TYPES, MAX_DELAY_S, MAX_TIME_S, FrameFault, _check_sender, _selector, _Windowed,
 )
-from bench.profiles._fields import Ctx, Obj, join, type_name
+from bench.validation import Ctx, Obj, join, type_name
 
 __all__ = [
     "ATTACK_TYPES", "ClockStep", "ControlFrame", "ControlInject", "CrossNode", "ForeignUnicast",

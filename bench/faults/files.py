@@ -9,7 +9,7 @@ from typing import Any
 
 from bench.errors import ConfigError
 from bench.faults.spec import Fault, check_faults, faults_to_list, parse_faults
-from bench.profiles._fields import Ctx
+from bench.validation import Ctx
 
 __all__ = ["dump_faults_file", "load_faults_file"]
 

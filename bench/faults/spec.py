@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Optional, Union
 
 from bench.errors import ConfigError, ProtocolError
-from bench.profiles._fields import Ctx, Obj, join, type_name
+from bench.validation import Ctx, Obj, join, type_name
 
 if TYPE_CHECKING:
     from bench.faults.attack_spec import ClockStep, ControlInject, CrossNode, ForeignUnicast, Replay, SetSignals

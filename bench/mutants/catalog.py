@@ -20,16 +20,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench.profiles import Profile
+if TYPE_CHECKING:  # the profile validator reads MUTANT_NAMES: no import back into bench.profiles
+    from bench.profiles import Profile
 
 #: profile fields a mutant may override (what the bench sends, the estimator, the link's latency)
 MUTABLE_FIELDS: tuple[str, ...] = ("controller.eps_inv", "controller.tau_max", "controller.rate_cutoff_hz",
                                    "controller.transport_delay_ticks", "controller.feedforward")
 
-Stream = Callable[[np.ndarray, Profile], tuple[np.ndarray, np.ndarray]]
+Stream = Callable[[np.ndarray, "Profile"], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Bench experiment profiles: schema, loader and tau_d signal generators.
+"""Bench experiment profiles: object tree, validator, loader, dumper and tau_d signal generators.
 
 Public API::
 
@@ -18,7 +18,8 @@ from bench.profiles.loader import (
     load_profile_text,
     profile_dirs,
 )
-from bench.profiles.schema import (
+from bench.profiles.dump import profile_to_dict
+from bench.profiles.model import (
     BUDGET_METRICS,
     DEFAULT_REALTIME_BUDGET,
     METRICS,
@@ -35,7 +36,6 @@ from bench.profiles.schema import (
     Setpoint,
     Timeouts,
     Wobble,
-    profile_to_dict,
 )
 from bench.profiles.signals import (
     TAU_D_FRAME_LIMIT_NM,

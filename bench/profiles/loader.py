@@ -11,8 +11,9 @@ from typing import Any, Sequence
 import yaml
 
 from bench.errors import ConfigError
-from bench.profiles._fields import Ctx
-from bench.profiles.schema import Profile, build_profile
+from bench.validation import Ctx
+from bench.profiles.model import Profile
+from bench.profiles.schema import build_profile
 from bench.resources import shipped_dir
 
 OVERRIDE_SOURCE = "<override>"

@@ -36,7 +36,7 @@ from typing import Any, ClassVar, Union
 
 import numpy as np
 
-from bench.profiles._fields import Ctx, join
+from bench.validation import Ctx, join
 
 #: |tau_d| range of the TorqueSetpoint frame [N m].
 TAU_D_FRAME_LIMIT_NM = 32.7

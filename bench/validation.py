@@ -1,4 +1,7 @@
-"""Small strict readers used by the profile validator (internal).
+"""Small strict readers of YAML/JSON input: the profile validator and the fault specs use them.
+
+A leaf module (only :mod:`bench.errors` below it), so :mod:`bench.profiles` and :mod:`bench.faults`
+can both import it without importing each other through it.
 
 Every check raises :class:`bench.errors.ConfigError` naming the source, the dotted field and the reason.
 No coercion: a string is never a number, a bool is never a number, an int field refuses 1.5.
