@@ -181,6 +181,15 @@ def profiles() -> None:
 
 @app.command()
 @handle_errors
+def schema() -> None:
+    """Print the profile JSON Schema (generated from the validator; shipped as profiles/profile.schema.json)."""
+    from bench.profiles.json_schema import schema_text
+
+    typer.echo(schema_text(), nl=False)
+
+
+@app.command()
+@handle_errors
 def paper(output: Annotated[Path, typer.Option("--output", "-o", help="directory for the PNGs and paper.json")] = Path("paper_out"),
           quick: Annotated[bool, typer.Option(help="shorter runs (for smoke tests)")] = False,
           as_json: JsonOpt = False) -> None:

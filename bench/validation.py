@@ -17,6 +17,16 @@ from bench.errors import ConfigError
 MISSING: Any = object()
 
 
+class FieldBound(float):
+    """A bound taken from another field of the same document (``t_end_s > t_start_s``).
+
+    Behaves as the float it is (same checks, same messages); the JSON Schema generator
+    (:mod:`bench.profiles.json_schema`), which records every reader's constant bounds, leaves it out.
+    """
+
+    __slots__ = ()
+
+
 def join(path: str, key: str | int) -> str:
     if isinstance(key, int):
         return f"{path}[{key}]"
@@ -51,6 +61,13 @@ class Ctx:
 
     def fail(self, path: str, reason: str) -> NoReturn:
         raise ConfigError(reason, source=self.source, field=path or None)
+
+    def shape(self, path: str, schema: dict[str, Any]) -> None:
+        """Declare the JSON Schema of a value at ``path`` that the caller checks by hand.
+
+        A no-op when validating; the JSON Schema generator records it (the readers below declare
+        their own shapes).
+        """
 
     # --- scalar checks -------------------------------------------------------------------------
     def number(

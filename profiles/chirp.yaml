@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # Paper Sect. VI, Fig. 4: "Chirp signals were tested through 20 Hz with no deterioration
 # of torque tracking ability" (locked output, 1/eps = 900).
 name: chirp

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # The chirp of Fig. 4 (profiles/chirp.yaml) with the tau_d derivative feedforward that the paper
 # says "would necessarily be added" to track more complex signals (Sect. VI, Implementation):
 # the driver uses e_dot = k theta_dot - tau_d_dot and mu + tau_d_ddot (TorqueSetpoint carries both).

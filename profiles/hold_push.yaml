@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # Paper Sect. VI, Fig. 5 (bottom): steady-state torque on the weighted link while a human
 # actively perturbs the output link; "error of less than 0.2 N m throughout operation".
 name: hold_push

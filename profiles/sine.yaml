@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # Paper Sect. VI, Fig. 4 (top): sine tracking on a locked output, 1/eps = 900.
 name: sine
 description: >-

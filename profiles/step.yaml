@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # Paper Sect. VI, Fig. 3: step response on a locked output. The Fig. 3 sweep over
 # 1/eps = 1100, 900, 700 is run with `--set controller.eps_inv=1100` etc. (no separate files).
 name: step

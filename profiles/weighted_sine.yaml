@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./profile.schema.json
 # Paper Sect. VI, Fig. 5 (top and middle): free output with a 10 lb weight on a 1 ft link
 # (unmodelled by the controller), sine tracking while a "human" pushes the link.
 name: weighted_sine

@@ -42,7 +42,7 @@ from typing import Any, ClassVar, Optional
 from bench.faults.spec import (
     ATTACK_TYPES, MAX_DELAY_S, MAX_TIME_S, FrameFault, _check_sender, _selector, _Windowed,
 )
-from bench.validation import Ctx, Obj, join, type_name
+from bench.validation import Ctx, FieldBound, Obj, join, type_name
 
 __all__ = [
     "ATTACK_TYPES", "ClockStep", "ControlFrame", "ControlInject", "CrossNode", "ForeignUnicast",
@@ -193,7 +193,7 @@ def _node(ctx: Ctx, o: Obj, allowed: tuple[str, ...], why: str) -> str:
 
 def _window(o: Obj, end: bool = True) -> tuple[float, Optional[float]]:
     ts = o.number("t_start_s", 0.0, ge=0.0, le=MAX_TIME_S)
-    te = o.number("t_end_s", None, gt=ts, le=MAX_TIME_S) if end else None
+    te = o.number("t_end_s", None, gt=FieldBound(ts), le=MAX_TIME_S) if end else None
     return ts, te
 
 
@@ -213,6 +213,7 @@ def _frame_common(ctx: Ctx, o: Obj, codec: Any, *, protected: bool) -> dict[str,
 def _values(ctx: Ctx, o: Obj, codec: Any, msg: str) -> tuple[tuple[str, float], ...]:
     raw = o.raw("values")
     path = o.at("values")
+    ctx.shape(path, {"type": "object", "minProperties": 1, "additionalProperties": {"type": "number"}})
     if not isinstance(raw, dict) or not raw:
         ctx.fail(path, f"expected a non-empty mapping signal -> value, got {type_name(raw)}")
     spec = codec.spec(msg)

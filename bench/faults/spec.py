@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Optional, Union
 
 from bench.errors import ConfigError, ProtocolError
-from bench.validation import Ctx, Obj, join, type_name
+from bench.validation import Ctx, FieldBound, Obj, join, type_name
 
 if TYPE_CHECKING:
     from bench.faults.attack_spec import ClockStep, ControlInject, CrossNode, ForeignUnicast, Replay, SetSignals
@@ -294,7 +294,7 @@ def _codec(codec: Any) -> Any:
 
 def _window(o: Obj) -> tuple[float, Optional[float]]:
     ts = o.number("t_start_s", 0.0, ge=0.0, le=MAX_TIME_S)
-    te = o.number("t_end_s", None, gt=ts, le=MAX_TIME_S)
+    te = o.number("t_end_s", None, gt=FieldBound(ts), le=MAX_TIME_S)
     return ts, te
 
 
@@ -361,6 +361,9 @@ def _value_signals(codec: Any, msg: str) -> list[Any]:
 
 
 def _payload(ctx: Ctx, path: str, v: Any) -> bytes:
+    ctx.shape(path, {"anyOf": [
+        {"type": "string", "pattern": f"^\\s*([0-9a-fA-F]{{2}}\\s*){{0,{_CLASSIC_DLC_MAX}}}$"},
+        {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}, "maxItems": _CLASSIC_DLC_MAX}]})
     if isinstance(v, str):
         try:
             b = bytes.fromhex(v)

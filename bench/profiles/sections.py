@@ -24,14 +24,14 @@ from bench.profiles.model import (
     RandomPushes,
     Wobble,
 )
-from bench.validation import Ctx, Obj, join, type_name
+from bench.validation import Ctx, FieldBound, Obj, join, type_name
 
 __all__ = ["DISTURBANCE_TYPES", "parse_budget", "parse_disturbance", "parse_exemptions", "parse_faults",
            "parse_limits"]
 
 
 def _t_end(ctx: Ctx, o: Obj, t_start: float) -> Optional[float]:
-    return o.number("t_end_s", None, gt=t_start, le=BIG)
+    return o.number("t_end_s", None, gt=FieldBound(t_start), le=BIG)
 
 
 def _interval(ctx: Ctx, path: str, v: Any, *, gt: float | None = None, lo_bound: float = -BIG) -> tuple[float, float]:
@@ -62,7 +62,7 @@ def parse_disturbance(ctx: Ctx, path: str, data: Any) -> Disturbance:
         shape = o.choice("shape", PUSH_SHAPES, "half_sine")
         ramp = None
         if shape == "trapezoid":
-            ramp = o.number("ramp_s", dur / 4.0, gt=0.0, le=dur / 2.0)
+            ramp = o.number("ramp_s", dur / 4.0, gt=0.0, le=FieldBound(dur / 2.0))
         elif "ramp_s" in o.data:
             ctx.fail(o.at("ramp_s"), "only allowed with shape: trapezoid")
         return Push(t, peak, dur, shape, ramp)
@@ -101,7 +101,7 @@ def parse_disturbance(ctx: Ctx, path: str, data: Any) -> Disturbance:
         ),
     )
     ts = o.number("t_start_s", ge=0.0, le=BIG)
-    te = o.number("t_end_s", gt=ts, le=BIG)
+    te = o.number("t_end_s", gt=FieldBound(ts), le=BIG)
     return Grab(
         ts,
         te,
@@ -117,6 +117,7 @@ _LIMIT_RE = re.compile(r"^\s*(<=|>=|==|<|>)\s*(\S+)\s*$")
 
 
 def _parse_limit_text(ctx: Ctx, path: str, metric: str, v: Any) -> Limit:
+    ctx.shape(path, {"type": "string", "pattern": _LIMIT_RE.pattern})
     if not isinstance(v, str):
         ctx.fail(path, f"expected a string like '<= 0.2' or a mapping {{min: x, max: y}}, got {type_name(v)}")
     m = _LIMIT_RE.match(v)

@@ -36,7 +36,7 @@ from typing import Any, ClassVar, Union
 
 import numpy as np
 
-from bench.validation import Ctx, join
+from bench.validation import Ctx, FieldBound, join
 
 #: |tau_d| range of the TorqueSetpoint frame [N m].
 TAU_D_FRAME_LIMIT_NM = 32.7
@@ -358,7 +358,7 @@ def parse_signal(ctx: Ctx, data: Any, path: str, depth: int = 0) -> Signal:
         f0 = o.number("f0_hz", ge=fmin, gt=None if method == "linear" else 0.0, le=1.0e4)
         f1 = o.number("f1_hz", gt=0.0, le=1.0e4)
         t0 = _time(o, "t0_s", 0.0)
-        t1 = o.number("t1_s", gt=t0, le=_T_MAX)
+        t1 = o.number("t1_s", gt=FieldBound(t0), le=_T_MAX)
         return Chirp(_amp(o, "amplitude_nm"), f0, f1, t1, t0, method, _amp(o, "offset_nm", 0.0))
     if kind == "square":
         o = ctx.obj(path, data, ("type", "amplitude_nm", "freq_hz", "offset_nm", "duty", "t0_s"))
@@ -372,7 +372,7 @@ def parse_signal(ctx: Ctx, data: Any, path: str, depth: int = 0) -> Signal:
     if kind == "ramp":
         o = ctx.obj(path, data, ("type", "start_nm", "end_nm", "t0_s", "t1_s"))
         t0 = _time(o, "t0_s", 0.0)
-        return Ramp(_amp(o, "end_nm"), o.number("t1_s", gt=t0, le=_T_MAX), _amp(o, "start_nm", 0.0), t0)
+        return Ramp(_amp(o, "end_nm"), o.number("t1_s", gt=FieldBound(t0), le=_T_MAX), _amp(o, "start_nm", 0.0), t0)
     if kind == "constant":
         o = ctx.obj(path, data, ("type", "value_nm"))
         return Constant(_amp(o, "value_nm"))
