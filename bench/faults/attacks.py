@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import collections
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.errors import ConfigError, ProtocolError, TransportError
 from bench.faults import payloads as pl
 from bench.faults.attack_spec import ClockStep, ControlFrame, ControlInject, CrossNode, ForeignUnicast, Replay, SetSignals
-from bench.faults.bus import _INF, FaultyBus, Frame2, _FrameStage, _Stage
+from bench.faults.stages import INF, Frame2, FrameStage, Stage
 from bench.protocol import frames
+
+if TYPE_CHECKING:
+    from bench.faults.bus import FaultyBus
 
 __all__ = ["make_stage", "real_time", "restore_clock"]
 
@@ -38,13 +41,13 @@ def restore_clock() -> None:
     time.time_ns = _REAL_TIME_NS
 
 
-class _AlwaysOn(_FrameStage):
+class _AlwaysOn(FrameStage):
     """A frame stage that sees every frame of its message after arming; ``in_window`` is its own window."""
 
     def __init__(self, bus: FaultyBus, index: int, spec: Any) -> None:
         super().__init__(bus, index, spec)
         self.w_start, self.w_end = self.t_start, self.t_end
-        self.t_start, self.t_end = 0.0, _INF
+        self.t_start, self.t_end = 0.0, INF
 
     def in_window(self, now: float) -> bool:
         return self.w_start <= now < self.w_end
@@ -73,7 +76,7 @@ class _ControlInjectStage(_AlwaysOn):
         return [(fid, data)]
 
     def next_due(self) -> float:
-        return self.due[0][0] if self.due else _INF
+        return self.due[0][0] if self.due else INF
 
     def release(self, now: float, flush: bool = False) -> list[Frame2]:
         out: list[Frame2] = []
@@ -148,7 +151,7 @@ class _ReplayStage(_AlwaysOn):
         return out
 
 
-class _CrossNodeStage(_FrameStage):
+class _CrossNodeStage(FrameStage):
     def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
         ms = self.bus._spec_of(fid)
         if not self.matches(fid) or ms is None or len(data) != ms.length or not self.select():
@@ -158,7 +161,7 @@ class _CrossNodeStage(_FrameStage):
         return [(fid, new)]
 
 
-class _SetSignalsStage(_FrameStage):
+class _SetSignalsStage(FrameStage):
     def __init__(self, bus: FaultyBus, index: int, spec: SetSignals) -> None:
         super().__init__(bus, index, spec)
         self.mspec = bus._codec.spec(spec.message)
@@ -175,7 +178,7 @@ class _SetSignalsStage(_FrameStage):
         return [(fid, new)]
 
 
-class _OneShot(_Stage):
+class _OneShot(Stage):
     """Runs :meth:`fire` once when the window opens (and :meth:`end` when it closes), from the service path."""
 
     def __init__(self, bus: FaultyBus, index: int, spec: Any) -> None:
@@ -185,7 +188,7 @@ class _OneShot(_Stage):
     def next_due(self) -> float:
         if not self.fired:
             return self.t_start
-        return self.t_end if not self.ended else _INF
+        return self.t_end if not self.ended else INF
 
     def generate(self, now: float, max_burst: int) -> None:
         if not self.fired and self.t_start <= now:
@@ -252,8 +255,8 @@ _STAGES: dict[type, type] = {
 }
 
 
-def make_stage(bus: FaultyBus, index: int, spec: Any) -> _Stage | None:
-    """The runtime stage of attack fault ``spec`` (None: not an attack fault). A :class:`_FrameStage`
+def make_stage(bus: FaultyBus, index: int, spec: Any) -> Stage | None:
+    """The runtime stage of attack fault ``spec`` (None: not an attack fault). A :class:`FrameStage`
     goes in the bus's send chain; any other stage is driven by the bus's service path."""
     cls = _STAGES.get(type(spec))
     return None if cls is None else cls(bus, index, spec)

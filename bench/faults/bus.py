@@ -23,7 +23,8 @@ processes of a run can share one ``t0``). ``t0=None``: the construction time, un
 message: then nothing is injected until the first frame of that message is sent or received, and
 ``t0`` is that instant. ``arm(t0)`` arms by hand.
 
-Every injection is an :class:`Injection` appended to ``injections`` and passed to ``log``;
+The stages (one per fault) are in :mod:`bench.faults.stages` (attacks: :mod:`bench.faults.attacks`).
+Every injection is an :class:`~bench.faults.stages.Injection` appended to ``injections`` and passed to ``log``;
 ``write_log(path)`` writes them as JSON lines. With no bus fault for this node ``send``/``recv`` are
 ``inner``'s own bound methods (zero overhead); with faults outside their windows a send costs one
 clock read and a few comparisons. Measured (CPython 3.11, null inner bus): about 0.23 us per send with
@@ -33,393 +34,22 @@ is not selected; ``tests/test_faults_bus.py`` prints the figure against the virt
 
 from __future__ import annotations
 
-import collections
 import json
-import math
 import os
-import random
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from bench.errors import TransportError
+from bench.faults import attacks
 from bench.faults import payloads as pl
-from bench.faults.spec import (
-    Corrupt,
-    Delay,
-    Drop,
-    Duplicate,
-    Fault,
-    Flood,
-    Foreign,
-    NonFinite,
-    OutOfRange,
-    ProcessFault,
-    Reorder,
-    check_faults,
-)
+from bench.faults.spec import Fault, NonFinite, OutOfRange, ProcessFault, check_faults
+from bench.faults.stages import INF, Frame2, FrameStage, GenStage, Injection, make_stage
 from bench.protocol.codec import Codec
 
-__all__ = ["FaultyBus", "Injection"]
-
-_INF = math.inf
-Frame2 = tuple[int, bytes]
+__all__ = ["FaultyBus", "Injection", "read_log"]
 
 
-@dataclass(frozen=True, slots=True)
-class Injection:
-    """One injected fault event.
-
-    ``t_s``: when the fault acted on the frame (it entered the fault; for generated frames: when sent);
-    ``t_sent_s``: when the resulting frame(s) went to the bus (None: dropped); ``original``: the frame
-    as the fault received it (None for generated frames); ``sent``: what went out instead (empty:
-    nothing). ``fault``: index of the fault in the injector's list.
-    """
-
-    t_s: float
-    type: str
-    node: str
-    message: str | None
-    arbitration_id: int
-    original: bytes | None
-    sent: tuple[bytes, ...]
-    t_sent_s: float | None
-    fault: int
-    how: str | None = None
-    detail: dict[str, Any] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "t_s": self.t_s, "type": self.type, "how": self.how, "node": self.node,
-            "message": self.message, "arbitration_id": self.arbitration_id,
-            "original": None if self.original is None else self.original.hex(),
-            "sent": [b.hex() for b in self.sent], "t_sent_s": self.t_sent_s, "fault": self.fault,
-            **({"detail": self.detail} if self.detail else {}),
-        }
-
-
-# ------------------------------------------------------------------------------------------------
-# stages
-# ------------------------------------------------------------------------------------------------
-class _Stage:
-    """Runtime state of one fault."""
-
-    held = False  # has frames waiting for release
-
-    def __init__(self, bus: FaultyBus, index: int, spec: Any) -> None:
-        self.bus, self.index, self.spec = bus, index, spec
-        self.t_start = spec.t_start_s
-        self.t_end = _INF if spec.t_end_s is None else spec.t_end_s
-        self.on = False
-
-    def edge(self, now: float) -> float:
-        """Next window edge after ``now``."""
-        if now < self.t_start:
-            return self.t_start
-        return self.t_end if now < self.t_end else _INF
-
-    def record(self, t: float, fid: int, original: bytes | None, sent: Sequence[bytes],
-               t_sent: float | None, how: str | None = None, **detail: Any) -> None:
-        self.bus._record(Injection(t, self.spec.type, self.spec.node, self.bus._name(fid), fid,
-                                   original, tuple(sent), t_sent, self.index, how, detail))
-
-
-class _FrameStage(_Stage):
-    def __init__(self, bus: FaultyBus, index: int, spec: Any) -> None:
-        super().__init__(bus, index, spec)
-        self.classes = None if spec.message == "*" else bus._codec.spec(spec.message).message_class
-        self.n = 0
-        self.rng = random.Random(spec.seed)
-        self.every_n = spec.every_n
-        self.prob = spec.probability
-
-    def matches(self, fid: int) -> bool:
-        return self.classes is None or fid >> 4 == self.classes
-
-    def select(self) -> bool:
-        if self.prob is not None:
-            return self.rng.random() < self.prob
-        self.n += 1
-        return self.n % self.every_n == 0
-
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def release(self, now: float, flush: bool = False) -> list[Frame2]:
-        return []
-
-    def next_due(self) -> float:
-        return _INF
-
-
-class _DropStage(_FrameStage):
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        if self.matches(fid) and self.select():
-            self.record(now, fid, data, (), None)
-            return []
-        return [(fid, data)]
-
-
-class _DuplicateStage(_FrameStage):
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        if self.matches(fid) and self.select():
-            k = 1 + self.spec.copies
-            self.record(now, fid, data, (data,) * k, now, copies=self.spec.copies)
-            return [(fid, data)] * k
-        return [(fid, data)]
-
-
-class _DelayStage(_FrameStage):
-    def __init__(self, bus: FaultyBus, index: int, spec: Delay) -> None:
-        super().__init__(bus, index, spec)
-        self.queue: collections.deque[tuple[float, float, int, bytes]] = collections.deque()
-
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        if self.matches(fid) and self.select():
-            self.queue.append((now + self.spec.delay_s, now, fid, data))
-            self.held = True
-            return []
-        return [(fid, data)]
-
-    def release(self, now: float, flush: bool = False) -> list[Frame2]:
-        out = []
-        q = self.queue
-        while q and (flush or q[0][0] <= now):
-            _, t_in, fid, data = q.popleft()
-            self.record(t_in, fid, data, (data,), now, delay_s=self.spec.delay_s, held_s=now - t_in)
-            out.append((fid, data))
-        self.held = bool(q)
-        return out
-
-    def next_due(self) -> float:
-        return self.queue[0][0] if self.queue else _INF
-
-
-class _ReorderStage(_FrameStage):
-    def __init__(self, bus: FaultyBus, index: int, spec: Reorder) -> None:
-        super().__init__(bus, index, spec)
-        self.holding: dict[int, tuple[float, bytes]] = {}
-
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        h = self.holding.pop(fid, None)
-        if h is not None:
-            self.held = bool(self.holding)
-            self.record(h[0], fid, h[1], (h[1],), now, released_after=data.hex())
-            return [(fid, data), (fid, h[1])]
-        if self.matches(fid) and self.select():
-            self.holding[fid] = (now, data)
-            self.held = True
-            return []
-        return [(fid, data)]
-
-    def release(self, now: float, flush: bool = False) -> list[Frame2]:
-        out = []
-        for fid, (t_in, data) in list(self.holding.items()):
-            if flush or now - t_in >= self.spec.max_hold_s:
-                del self.holding[fid]
-                self.record(t_in, fid, data, (data,), now, released_after=None)
-                out.append((fid, data))
-        self.held = bool(self.holding)
-        return out
-
-    def next_due(self) -> float:
-        if not self.holding:
-            return _INF
-        return min(t for t, _ in self.holding.values()) + self.spec.max_hold_s
-
-
-class _CorruptStage(_FrameStage):
-    def __init__(self, bus: FaultyBus, index: int, spec: Corrupt) -> None:
-        super().__init__(bus, index, spec)
-        self.bit_rng = random.Random(spec.seed ^ 0x5EA)
-        self.last_counter: dict[int, int] = {}
-
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        if not self.matches(fid):
-            return [(fid, data)]
-        how = self.spec.how
-        mspec = self.bus._spec_of(fid)
-        protected = mspec is not None and mspec.protected and len(data) == mspec.length
-        if how == "stale_counter":
-            if not protected:
-                return [(fid, data)]
-            prev = self.last_counter.get(fid)
-            cur = data[1] & 0x0F
-            if self.select():
-                stale = (cur - 1) % 16 if prev is None else prev
-                new = pl.set_counter(mspec, data, stale)
-                self.record(now, fid, data, (new,), now, how, counter=cur, sent_counter=stale)
-                data = new
-            self.last_counter[fid] = data[1] & 0x0F
-            return [(fid, data)]
-        if how == "bad_crc":
-            if not protected or not self.select():
-                return [(fid, data)]
-            new = bytes((data[0] ^ 0xFF,)) + data[1:]  # the sender's CRC is right: its complement is not
-        elif how == "bit_flip":
-            if not data or not self.select():
-                return [(fid, data)]
-            nbits = 8 * len(data)
-            bit = (self.spec.bit if self.spec.bit is not None else self.bit_rng.randrange(64)) % nbits
-            b = bytearray(data)
-            b[bit >> 3] ^= 1 << (bit & 7)
-            new = bytes(b)
-            self.record(now, fid, data, (new,), now, how, bit=bit)
-            return [(fid, new)]
-        else:  # wrong_dlc
-            dlc = self.spec.dlc
-            if len(data) <= dlc or not self.select():
-                return [(fid, data)]
-            new = data[:dlc]
-        self.record(now, fid, data, (new,), now, how)
-        return [(fid, new)]
-
-
-class _ValueStage(_FrameStage):
-    """out_of_range / nonfinite, replace mode."""
-
-    def __init__(self, bus: FaultyBus, index: int, spec: OutOfRange | NonFinite) -> None:
-        super().__init__(bus, index, spec)
-        self.targets: dict[int, tuple[Any, tuple[Any, ...]]] = {}  # message class -> (spec, targets)
-        names = list(bus._codec.messages) if spec.message == "*" else [spec.message]
-        floats = isinstance(spec, NonFinite)
-        for n in names:
-            t = pl.value_targets(bus._codec, n, spec.signals, floats_only=floats)
-            if t:
-                ms = bus._codec.spec(n)
-                self.targets[ms.message_class] = (ms, t)
-
-    def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        entry = self.targets.get(fid >> 4)
-        if entry is None or len(data) != entry[0].length or not self.select():
-            return [(fid, data)]
-        new = _bad(entry[0], data, entry[1], self.spec)
-        self.record(now, fid, data, (new,), now, signals=[s.name for s in entry[1]])
-        return [(fid, new)]
-
-
-def _bad(mspec: Any, data: bytes, targets: tuple[Any, ...], spec: OutOfRange | NonFinite) -> bytes:
-    if isinstance(spec, NonFinite):
-        return pl.bad_value_payload(mspec, data, targets, nonfinite=spec.value)
-    return pl.bad_value_payload(mspec, data, targets, extreme=spec.extreme)
-
-
-class _GenStage(_Stage):
-    """Generated traffic at ``rate_hz`` while the window is open."""
-
-    def __init__(self, bus: FaultyBus, index: int, spec: Any) -> None:
-        super().__init__(bus, index, spec)
-        self.period = 1.0 / spec.rate_hz
-        self.k = 0  # frames due so far (including skipped ones)
-        self.skipped = 0
-
-    def next_due(self) -> float:
-        t = self.t_start + self.k * self.period
-        return t if t < self.t_end else _INF
-
-    def generate(self, now: float, max_burst: int) -> None:
-        sent = 0
-        while True:
-            t = self.t_start + self.k * self.period
-            if t > now or t >= self.t_end:
-                return
-            if sent >= max_burst:  # stalled: drop the backlog instead of bursting it
-                behind = int((min(now, self.t_end) - t) / self.period)
-                if behind > 0:
-                    self.k += behind
-                    self.skipped += behind
-                return
-            self.k += 1
-            sent += 1
-            fid, data = self.frame()
-            self.bus._inject(self, now, fid, data)
-
-    def frame(self) -> Frame2:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-
-class _FloodStage(_GenStage):
-    def frame(self) -> Frame2:
-        return self.spec.id, self.spec.payload
-
-
-class _ForeignStage(_GenStage):
-    def __init__(self, bus: FaultyBus, index: int, spec: Foreign) -> None:
-        super().__init__(bus, index, spec)
-        codec = bus._codec
-        ids = spec.node_ids
-        if ids is None:
-            own = {bus.driver_node_id, codec.node_ids.get("PLANT"), codec.node_ids.get("BENCH")}
-            ids = tuple(i for i in range(16) if i not in own)
-        names = list(codec.messages) if spec.message == "*" else [spec.message]
-        real = [(n, i) for n in names for i in ids]
-        rng = random.Random(spec.seed)
-        unknown = [(fid, pl.random_payload(rng)) for fid in pl.unknown_ids(codec)] if spec.unknown_ids else []
-        self.cands: list[tuple[str | None, int, bytes | None]] = []
-        for j in range(max(len(real), len(unknown))):
-            if j < len(real):
-                n, i = real[j]
-                self.cands.append((n, i, None))
-            if j < len(unknown):
-                self.cands.append((None, unknown[j][0], unknown[j][1]))
-        self.counters: dict[tuple[str, int], int] = {}
-        self.j = 0
-
-    def frame(self) -> Frame2:
-        name, x, payload = self.cands[self.j % len(self.cands)]
-        self.j += 1
-        if name is None:
-            return x, payload  # type: ignore[return-value]
-        c = self.counters.get((name, x), 0)
-        self.counters[(name, x)] = c + 1  # a frame count: 12-bit freshness streams need it whole
-        codec = self.bus._codec
-        return pl.nominal_payload(codec, name, x, c if codec.spec(name).e2e_extended else c % 16)
-
-
-class _InsertStage(_GenStage):
-    """out_of_range / nonfinite with rate_hz: extra in-sequence frames with bad values."""
-
-    def __init__(self, bus: FaultyBus, index: int, spec: OutOfRange | NonFinite) -> None:
-        super().__init__(bus, index, spec)
-        codec = bus._codec
-        self.mspec = codec.spec(spec.message)
-        self.targets = pl.value_targets(codec, spec.message, spec.signals,
-                                        floats_only=isinstance(spec, NonFinite))
-        self.own_counter = 0
-
-    def frame(self) -> Frame2:
-        bus, ms = self.bus, self.mspec
-        if self.spec.node_id is not None:
-            fid = ms.frame_id_for(self.spec.node_id)
-        else:
-            fid = bus._last_fid.get(ms.message_class, ms.frame_id)
-        last = bus._last.get(fid)
-        if last is not None and len(last) == ms.length:
-            base = last
-        else:
-            base = pl.nominal_payload(bus._codec, ms.name, fid & 0xF, 0)[1]
-        if ms.protected:
-            if last is not None and len(last) == ms.length:
-                counter = ((last[1] & 0x0F) + 1) % 16
-                bus._shift[fid] = (bus._shift.get(fid, 0) + 1) % 16
-                bus._update_slow()
-            else:
-                counter = self.own_counter
-                self.own_counter = (counter + 1) % 16
-            base = pl.set_counter(ms, base, counter)
-        return fid, _bad(ms, base, self.targets, self.spec)
-
-
-_FRAME_STAGES: dict[type, type[_FrameStage]] = {
-    Drop: _DropStage, Delay: _DelayStage, Duplicate: _DuplicateStage, Reorder: _ReorderStage,
-    Corrupt: _CorruptStage, OutOfRange: _ValueStage, NonFinite: _ValueStage,
-}
-
-
-# ------------------------------------------------------------------------------------------------
-# the bus
-# ------------------------------------------------------------------------------------------------
 class FaultyBus:
     """Fault injector on a node's bus path (see the module doc)."""
 
@@ -454,22 +84,11 @@ class FaultyBus:
         self.injections: list[Injection] = []
         self.send_errors = 0
         self._classes = {s.message_class: s for s in codec.messages.values()}
-        self._stages: list[_FrameStage] = []
-        self._gens: list[_GenStage] = []
-        from bench.faults import attacks  # the attack stages (issue 12) build on this module's
-
+        self._stages: list[FrameStage] = []
+        self._gens: list[GenStage] = []
         for i, f in enumerate(self.faults):
-            st = attacks.make_stage(self, i, f)
-            if st is not None:
-                (self._stages if isinstance(st, _FrameStage) else self._gens).append(st)  # type: ignore[arg-type]
-            elif isinstance(f, Flood):
-                self._gens.append(_FloodStage(self, i, f))
-            elif isinstance(f, Foreign):
-                self._gens.append(_ForeignStage(self, i, f))
-            elif isinstance(f, (OutOfRange, NonFinite)) and f.rate_hz is not None:
-                self._gens.append(_InsertStage(self, i, f))
-            else:
-                self._stages.append(_FRAME_STAGES[type(f)](self, i, f))
+            st = attacks.make_stage(self, i, f) or make_stage(self, i, f)
+            (self._stages if isinstance(st, FrameStage) else self._gens).append(st)  # type: ignore[arg-type]
         # insert-mode value faults continue the node's own alive counter: track what it sends
         self._track = frozenset(codec.spec(f.message).message_class for f in self.faults
                                 if isinstance(f, (OutOfRange, NonFinite)) and f.rate_hz is not None)
@@ -477,9 +96,9 @@ class FaultyBus:
         self._last_fid: dict[int, int] = {}
         self._shift: dict[int, int] = {}
         self._all = [*self._stages, *self._gens]
-        self._on: list[_FrameStage] = []
+        self._on: list[FrameStage] = []
         self._on_classes: frozenset[int] | None = frozenset()
-        self._next_event = _INF
+        self._next_event = INF
         self._slow = False
         self._closed = False
         self._arm_class: int | None = None
@@ -519,7 +138,7 @@ class FaultyBus:
         self._service(self._clock() - self._t0 if now is None else now)
 
     def _service(self, now: float) -> None:
-        nxt = _INF
+        nxt = INF
         on = []
         for s in self._stages:
             s.on = s.t_start <= now < s.t_end
@@ -597,7 +216,7 @@ class FaultyBus:
             self._last_fid[fid >> 4] = fid
         self._inner.send(fid, data)
 
-    def _inject(self, stage: _GenStage, now: float, fid: int, data: bytes) -> None:
+    def _inject(self, stage: GenStage, now: float, fid: int, data: bytes) -> None:
         """Send one generated frame (a transport error is counted, not raised: it is not the node's)."""
         try:
             self._wire(fid, data)
@@ -620,7 +239,7 @@ class FaultyBus:
                 now = t_abs - self._t0
                 if now >= self._next_event:
                     self._service(now)
-                if self._next_event < _INF:
+                if self._next_event < INF:
                     to_event = max(0.0, self._next_event - now)
                     wait = to_event if wait is None else min(wait, to_event)
             fr = self._inner.recv(wait)
