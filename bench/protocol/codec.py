@@ -30,7 +30,8 @@ Decoding: wrong length, an unknown or non-11-bit ID, or a raw value outside the 
 command missing from the value table) raise ``ProtocolError``. Decoding does not check the CRC; call
 ``check_e2e`` or use an ``E2EReceiver``.
 
-Fast path: each message is compiled once, from the cantools ``Signal`` definitions (start bit,
+The DBC's layout (ID structure, :class:`MessageSpec`, :class:`SignalSpec`) and the compiler of the fast
+path live in :mod:`bench.protocol.layout`. Fast path: each message is compiled once, from the cantools ``Signal`` definitions (start bit,
 length, signedness, scale, offset, float), into generated Python that packs/unpacks a 64-bit int
 with shifts; the tests check it equals cantools' ``Message.encode``/``decode`` byte for byte on random
 values. ``reference_encode``/``reference_decode`` expose cantools' own path for comparison.
@@ -41,9 +42,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-import struct
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -52,17 +51,25 @@ import cantools
 from bench.errors import ProtocolError
 from bench.resources import shipped_dir
 from bench.protocol.e2e import E2EReceiver, e2e_context, e2e_crc
+from bench.protocol.layout import (
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    FLOAT32_MAX,
+    MAX_STD_ID,
+    NODE_BITS,
+    NODE_MASK,
+    BadValue,
+    MessageSpec,
+    SignalSpec,
+    compile_message,
+    signal_spec,
+    split_id,
+)
 
 __all__ = ["Codec", "Decoded", "MessageSpec", "SignalSpec", "default_dbc_path"]
 
 _DBC_NAME = "sea_bench.dbc"
 _ENV_DBC = "SEA_BENCH_DBC"
-_NODE_BITS = 4
-_NODE_MASK = (1 << _NODE_BITS) - 1
-_MAX_STD_ID = 0x7FF
-_FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
-_CRC_SIGNAL = "CRC"
-_COUNTER_SIGNAL = "AliveCounter"
 
 
 class Decoded(NamedTuple):
@@ -75,55 +82,6 @@ class Decoded(NamedTuple):
 
 def _new_decoded(name: str, node_id: int, signals: dict[str, Any], _new=tuple.__new__) -> Decoded:
     return _new(Decoded, (name, node_id, signals))  # NamedTuple.__new__ without its Python overhead
-
-
-@dataclass(frozen=True)
-class SignalSpec:  # noqa: D101 - fields mirror cantools.Signal
-    name: str
-    start: int
-    length: int
-    is_signed: bool
-    is_float: bool
-    scale: float
-    offset: float
-    minimum: float | None
-    maximum: float | None
-    unit: str | None
-    comment: str | None
-    choices: Mapping[int, str]
-    raw_min: int
-    raw_max: int
-
-    @property
-    def is_integer(self) -> bool:
-        """Integer signal: scale 1, offset 0, not float; decoded values are Python ints."""
-        return not self.is_float and self.scale == 1 and self.offset == 0
-
-    @property
-    def resolution(self) -> float:
-        return abs(self.scale)
-
-
-@dataclass(frozen=True)
-class MessageSpec:
-    name: str
-    frame_id: int  # as in the DBC (node id 1)
-    message_class: int
-    length: int
-    senders: tuple[str, ...]
-    comment: str | None
-    signals: tuple[SignalSpec, ...]
-    e2e_data_id: int | None
-    by_name: Mapping[str, SignalSpec] = field(repr=False)
-    e2e_session: bool = False  # the CRC context carries the driver session (DBC attribute E2ESession)
-    e2e_extended: bool = False  # 12 freshness bits: bits 4..11 of the frame count in the CRC context
-
-    @property
-    def protected(self) -> bool:
-        return self.e2e_data_id is not None
-
-    def frame_id_for(self, node_id: int) -> int:
-        return (self.message_class << _NODE_BITS) | node_id
 
 
 def default_dbc_path() -> Path:
@@ -143,119 +101,6 @@ def default_dbc_path() -> Path:
         f"protocol DBC {_DBC_NAME} not found: set ${_ENV_DBC} or pass a path; looked in "
         + ", ".join(str(c.parent) for c in candidates[:4]) + ", ..."
     )
-
-
-def _raw_limits(sig: Any, msg_name: str) -> tuple[int, int]:
-    if sig.is_signed:
-        lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
-    else:
-        lo, hi = 0, (1 << sig.length) - 1
-    if sig.is_float:
-        return lo, hi
-    conv = sig.conversion
-    rmin = lo if sig.minimum is None else conv.numeric_scaled_to_raw(sig.minimum)
-    rmax = hi if sig.maximum is None else conv.numeric_scaled_to_raw(sig.maximum)
-    if conv.scale < 0:
-        rmin, rmax = rmax, rmin
-    if not lo <= rmin <= rmax <= hi:
-        raise ProtocolError(
-            f"{msg_name}: DBC range [{sig.minimum}, {sig.maximum}] of signal {sig.name} does not fit "
-            f"its {sig.length}-bit {'signed' if sig.is_signed else 'unsigned'} raw range [{lo}, {hi}]"
-        )
-    return int(rmin), int(rmax)
-
-
-def _signal_spec(sig: Any, msg_name: str) -> SignalSpec:
-    if sig.byte_order != "little_endian":
-        raise ProtocolError(f"{msg_name}: signal {sig.name} is big endian; the protocol is Intel only")
-    if sig.is_float and sig.length != 32:
-        raise ProtocolError(f"{msg_name}: float signal {sig.name} must be 32 bits, is {sig.length}")
-    if sig.is_float and (sig.scale != 1 or sig.offset != 0):
-        raise ProtocolError(f"{msg_name}: float signal {sig.name} must have scale 1 and offset 0")
-    if sig.is_multiplexer or sig.multiplexer_ids:
-        raise ProtocolError(f"{msg_name}: multiplexed signal {sig.name} is not supported")
-    rmin, rmax = _raw_limits(sig, msg_name)
-    choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
-    return SignalSpec(
-        name=sig.name, start=sig.start, length=sig.length, is_signed=sig.is_signed,
-        is_float=sig.is_float, scale=sig.scale, offset=sig.offset, minimum=sig.minimum,
-        maximum=sig.maximum, unit=sig.unit, comment=sig.comment, choices=choices,
-        raw_min=rmin, raw_max=rmax,
-    )
-
-
-class _BadValue(Exception):
-    """Internal: the fast path met a value it refuses; the slow path names the reason."""
-
-
-def _compile(spec: MessageSpec) -> tuple[Callable, Callable, int]:
-    """Generate the fast encoder/decoder of one message from its cantools signal definitions.
-
-    encode(signals) -> int packs every signal except CRC/AliveCounter of protected messages (those are
-    or-ed in by the caller); decode(data) -> dict unpacks all signals.
-    """
-    ns: dict[str, Any] = {"_round": round, "_Bad": _BadValue, "_from_bytes": int.from_bytes,
-                          "_pack_f": struct.Struct("<f").pack,
-                          "_unpack_f": struct.Struct("<f").unpack_from}
-    enc = ["def encode(s):", "    x = 0"]
-    dec = ["def decode(data):", "    x = _from_bytes(data, 'little')", "    d = {}"]
-    skip = {_CRC_SIGNAL, _COUNTER_SIGNAL} if spec.protected else set()
-    n_enc = 0
-    for i, sg in enumerate(spec.signals):
-        mask = (1 << sg.length) - 1
-        key = repr(sg.name)
-        # ---------------- encode
-        if sg.name not in skip:
-            n_enc += 1
-            enc.append(f"    v = s[{key}]")
-            if sg.choices:
-                ns[f"_ch{i}"] = {v: k for k, v in sg.choices.items()}
-                enc.append(f"    if v.__class__ is str: v = _ch{i}[v]")
-            if sg.is_float:
-                enc.append(f"    if not ({-_FLOAT32_MAX!r} <= v <= {_FLOAT32_MAX!r}): raise _Bad")
-                enc.append(f"    x |= _from_bytes(_pack_f(v), 'little') << {sg.start}")
-            else:
-                tol = abs(sg.scale) * 1e-6  # cantools' own tolerance
-                lo = -math.inf if sg.minimum is None else sg.minimum - tol
-                hi = math.inf if sg.maximum is None else sg.maximum + tol
-                ns[f"_lo{i}"], ns[f"_hi{i}"] = lo, hi
-                enc.append(f"    if not (_lo{i} <= v <= _hi{i}): raise _Bad")
-                if sg.is_integer:
-                    enc.append("    r = _round(v)")
-                elif sg.offset == 0:
-                    enc.append(f"    r = _round(v / {sg.scale!r})")
-                else:
-                    enc.append(f"    r = _round((v - {sg.offset!r}) / {sg.scale!r})")
-                enc.append(f"    if not ({sg.raw_min} <= r <= {sg.raw_max}): raise _Bad")
-                if sg.is_signed:
-                    enc.append(f"    x |= (r & {mask:#x}) << {sg.start}")
-                else:
-                    enc.append(f"    x |= r << {sg.start}")
-        # ---------------- decode
-        if sg.is_float and sg.start % 8 == 0:
-            dec.append(f"    d[{key}] = _unpack_f(data, {sg.start // 8})[0]")
-            continue
-        dec.append(f"    r = (x >> {sg.start}) & {mask:#x}" if sg.start else f"    r = x & {mask:#x}")
-        if sg.is_float:
-            dec.append(f"    d[{key}] = _unpack_f(r.to_bytes(4, 'little'))[0]")
-            continue
-        if sg.is_signed:
-            dec.append(f"    if r & {1 << (sg.length - 1):#x}: r -= {1 << sg.length:#x}")
-        full = (-(1 << (sg.length - 1)), (1 << (sg.length - 1)) - 1) if sg.is_signed \
-            else (0, mask)
-        if (sg.raw_min, sg.raw_max) != full:
-            dec.append(f"    if not ({sg.raw_min} <= r <= {sg.raw_max}): raise _Bad({key})")
-        if sg.is_integer:
-            dec.append(f"    d[{key}] = r")
-        elif sg.offset == 0:
-            dec.append(f"    d[{key}] = r * {sg.scale!r}")
-        else:
-            dec.append(f"    d[{key}] = r * {sg.scale!r} + {sg.offset!r}")
-    enc.append("    return x")
-    dec.append("    return d")
-    src = "\n".join(enc) + "\n\n" + "\n".join(dec) + "\n"
-    exec(compile(src, f"<sea_bench codec {spec.name}>", "exec"), ns)  # noqa: S102 - generated from the DBC
-    return ns["encode"], ns["decode"], n_enc
 
 
 class Codec:
@@ -286,7 +131,7 @@ class Codec:
                                     f"{spec.message_class:#x}")
             self.messages[spec.name] = spec
             self._by_class[spec.message_class] = spec
-            self._fast[spec.name] = _compile(spec)
+            self._fast[spec.name] = compile_message(spec)
         self._cantools = {m.name: m for m in db.messages}
         self._dec_by_class = {k: (v, self._fast[v.name][1]) for k, v in self._by_class.items()}
 
@@ -330,13 +175,13 @@ class Codec:
 
     def _message_spec(self, m: Any) -> MessageSpec:
         where = f"{self.path}: {m.name} ({m.frame_id:#05x})"
-        if m.is_extended_frame or m.frame_id > _MAX_STD_ID:
+        if m.is_extended_frame or m.frame_id > MAX_STD_ID:
             raise ProtocolError(f"{where}: not a standard 11-bit ID")
         if m.length != 8:
             raise ProtocolError(f"{where}: length {m.length}, every frame must be 8 bytes")
-        if m.frame_id & _NODE_MASK != 1:
+        if m.frame_id & NODE_MASK != 1:
             raise ProtocolError(f"{where}: DBC IDs must be given for node id 1")
-        signals = tuple(_signal_spec(s, m.name) for s in sorted(m.signals, key=lambda s: s.start))
+        signals = tuple(signal_spec(s, m.name) for s in sorted(m.signals, key=lambda s: s.start))
         by_name = {s.name: s for s in signals}
         ma = m.dbc.attributes if m.dbc is not None else {}
         data_id = int(ma["E2EDataId"].value) if "E2EDataId" in ma else None
@@ -347,13 +192,13 @@ class Codec:
         if data_id is None and (session_bound or bits != 4):
             raise ProtocolError(f"{where}: E2ESession / E2EFreshnessBits need an E2EDataId")
         if data_id is not None:
-            crc, ctr = by_name.get(_CRC_SIGNAL), by_name.get(_COUNTER_SIGNAL)
+            crc, ctr = by_name.get(CRC_SIGNAL), by_name.get(COUNTER_SIGNAL)
             if (crc is None or (crc.start, crc.length, crc.is_signed) != (0, 8, False)
                     or ctr is None or (ctr.start, ctr.length, ctr.is_signed) != (8, 4, False)):
                 raise ProtocolError(f"{where}: E2E protected messages need CRC at 0|8 and "
                                     "AliveCounter at 8|4 (AUTOSAR profile 2)")
         return MessageSpec(
-            name=m.name, frame_id=m.frame_id, message_class=m.frame_id >> _NODE_BITS,
+            name=m.name, frame_id=m.frame_id, message_class=m.frame_id >> NODE_BITS,
             length=m.length, senders=tuple(m.senders), comment=m.comment, signals=signals,
             e2e_data_id=data_id, by_name=by_name, e2e_session=session_bound, e2e_extended=bits == 12,
         )
@@ -372,13 +217,13 @@ class Codec:
 
     def identify(self, arbitration_id: int) -> tuple[str, int]:
         """``(message name, node id)`` of an arbitration id; ProtocolError if unknown."""
-        if not isinstance(arbitration_id, int) or not 0 <= arbitration_id <= _MAX_STD_ID:
+        if not isinstance(arbitration_id, int) or not 0 <= arbitration_id <= MAX_STD_ID:
             raise ProtocolError(f"frame {arbitration_id!r}: not a standard 11-bit arbitration id")
-        spec = self._by_class.get(arbitration_id >> _NODE_BITS)
+        spec = self._by_class.get(arbitration_id >> NODE_BITS)
         if spec is None:
             raise ProtocolError(f"frame {arbitration_id:#05x}: unknown ID (message class "
-                                f"{arbitration_id >> _NODE_BITS:#x} is not in the DBC)")
-        return spec.name, arbitration_id & _NODE_MASK
+                                f"{arbitration_id >> NODE_BITS:#x} is not in the DBC)")
+        return spec.name, arbitration_id & NODE_MASK
 
     def data_id(self, name: str) -> int | None:
         return self.spec(name).e2e_data_id
@@ -386,7 +231,7 @@ class Codec:
     @staticmethod
     def split_id(arbitration_id: int) -> tuple[int, int]:
         """``(message class, node id)`` of an 11-bit arbitration id (the DBC's ID structure)."""
-        return arbitration_id >> _NODE_BITS, arbitration_id & _NODE_MASK
+        return split_id(arbitration_id)
 
     def signal_range(self, name: str, signal: str) -> tuple[float, float]:
         """The physical ``(minimum, maximum)`` of a signal, from the DBC."""
@@ -436,8 +281,8 @@ class Codec:
 
     @staticmethod
     def _node(spec: MessageSpec, node_id: Any) -> int:
-        if node_id.__class__ is not int or not 0 <= node_id <= _NODE_MASK:
-            raise ProtocolError(f"{spec.name}: node id must be an int in 0..{_NODE_MASK}, got {node_id!r}")
+        if node_id.__class__ is not int or not 0 <= node_id <= NODE_MASK:
+            raise ProtocolError(f"{spec.name}: node id must be an int in 0..{NODE_MASK}, got {node_id!r}")
         return node_id
 
     # ------------------------------------------------------------------ encode / decode
@@ -465,14 +310,14 @@ class Codec:
         given_crc = None
         allow: frozenset[str] = frozenset()
         if counter is None:
-            allow = frozenset((_CRC_SIGNAL, _COUNTER_SIGNAL))
-            if _COUNTER_SIGNAL not in signals:
+            allow = frozenset((CRC_SIGNAL, COUNTER_SIGNAL))
+            if COUNTER_SIGNAL not in signals:
                 raise ProtocolError(f"{name} ({fid:#05x}): E2E protected; pass counter= or an "
-                                    f"{_COUNTER_SIGNAL} signal")
-            counter = signals[_COUNTER_SIGNAL]
+                                    f"{COUNTER_SIGNAL} signal")
+            counter = signals[COUNTER_SIGNAL]
             extra -= 1
-            if _CRC_SIGNAL in signals:
-                given_crc = signals[_CRC_SIGNAL]
+            if CRC_SIGNAL in signals:
+                given_crc = signals[CRC_SIGNAL]
                 extra -= 1
         if extra:
             raise self._diagnose(spec, signals, allow=allow)
@@ -481,7 +326,7 @@ class Codec:
                                 f"{' (or a frame count >= 0)' if spec.e2e_extended else ''}, got {counter!r}")
         data = (x | ((counter & 0x0F) << 8)).to_bytes(8, "little")
         if given_crc is None:
-            crc = e2e_crc(data, self._context(spec, fid & _NODE_MASK, session, counter))
+            crc = e2e_crc(data, self._context(spec, fid & NODE_MASK, session, counter))
         else:
             if given_crc.__class__ is not int or not 0 <= given_crc <= 255:
                 raise ProtocolError(f"{name} ({fid:#05x}): CRC must be an int in 0..255, "
@@ -492,17 +337,17 @@ class Codec:
     def decode(self, arbitration_id: int, data: bytes) -> Decoded:
         """``(arbitration_id, bytes)`` -> ``Decoded(name, node_id, signals)`` (layout only, no CRC check)."""
         entry = None
-        if arbitration_id.__class__ is int and 0 <= arbitration_id <= _MAX_STD_ID:
-            entry = self._dec_by_class.get(arbitration_id >> _NODE_BITS)
+        if arbitration_id.__class__ is int and 0 <= arbitration_id <= MAX_STD_ID:
+            entry = self._dec_by_class.get(arbitration_id >> NODE_BITS)
         if entry is None:
             self.identify(arbitration_id)  # raises with the reason
         spec, dec = entry
         try:
             if len(data) == spec.length:
-                return _new_decoded(spec.name, arbitration_id & _NODE_MASK, dec(data))
-        except (_BadValue, TypeError):
+                return _new_decoded(spec.name, arbitration_id & NODE_MASK, dec(data))
+        except (BadValue, TypeError):
             pass  # the slow path below names the reason
-        return Decoded(spec.name, arbitration_id & _NODE_MASK,
+        return Decoded(spec.name, arbitration_id & NODE_MASK,
                        self._decode(spec, data, arbitration_id))
 
     def decode_message(self, name: str, data: bytes) -> dict[str, Any]:
@@ -516,7 +361,7 @@ class Codec:
                 raise ProtocolError(f"{spec.name} ({fid:#05x}): wrong length {len(data)}, "
                                     f"expected {spec.length} bytes")
             return self._fast[spec.name][1](data)
-        except _BadValue as exc:
+        except BadValue as exc:
             sg = spec.by_name[exc.args[0]]
             raw = self._raw_of(sg, data)
             raise ProtocolError(f"{spec.name} ({fid:#05x}): signal {sg.name} raw value {raw} is outside "
@@ -538,7 +383,7 @@ class Codec:
         where = f"{spec.name} ({spec.frame_id:#05x})"
         if not isinstance(signals, Mapping):
             return ProtocolError(f"{where}: signals must be a mapping, got {type(signals).__name__}")
-        skip = {_CRC_SIGNAL, _COUNTER_SIGNAL} if spec.protected else set()
+        skip = {CRC_SIGNAL, COUNTER_SIGNAL} if spec.protected else set()
         unknown = [k for k in signals if k not in spec.by_name]
         if unknown:
             return ProtocolError(f"{where}: unknown signal(s) {', '.join(map(repr, unknown))}")
@@ -570,8 +415,8 @@ class Codec:
             return f"value {v!r} is not finite"
         unit = f" {sg.unit}" if sg.unit else ""
         if sg.is_float:
-            if abs(v) > _FLOAT32_MAX:
-                return f"value {v!r} exceeds the float32 range (+-{_FLOAT32_MAX:.6g})"
+            if abs(v) > FLOAT32_MAX:
+                return f"value {v!r} exceeds the float32 range (+-{FLOAT32_MAX:.6g})"
             return None
         tol = abs(sg.scale) * 1e-6
         if sg.minimum is not None and v < sg.minimum - tol:
