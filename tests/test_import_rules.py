@@ -133,7 +133,7 @@ def test_plant_emulator_never_needs_the_bench_orchestration():
 
 def test_profiles_and_faults_import_no_loop():
     assert violations(GRAPH, ["bench.faults"], ("bench.profiles",)) == []
-    assert "bench.faults.spec" in closure(GRAPH, "bench.profiles")  # the validator does read fault specs
+    assert "bench.faults.parse" in closure(GRAPH, "bench.profiles")  # the validator does read fault specs
 
 
 def test_the_core_loads_without_can_at_run_time():

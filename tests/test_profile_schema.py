@@ -14,7 +14,7 @@ import pytest
 from bench.errors import ConfigError
 from bench.faults.attack_spec import KEYS as ATTACK_KEYS
 from bench.faults.examples import FAULT_EXAMPLES
-from bench.faults.spec import _KEYS as FRAME_KEYS
+from bench.faults.parse import _KEYS as FRAME_KEYS
 from bench.faults.spec import FAULT_TYPES
 from bench.profiles import json_schema, list_profiles
 from bench.profiles.loader import parse_yaml

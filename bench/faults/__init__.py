@@ -14,6 +14,7 @@ The orchestrator executes :class:`ProcessFault` (SIGSTOP / SIGCONT / SIGKILL); t
 
 from bench.faults.bus import FaultyBus, Injection, read_log
 from bench.faults.files import dump_faults_file, load_faults_file
+from bench.faults.parse import check_faults, parse_fault, parse_faults
 from bench.faults.spec import (
     CORRUPT_HOW,
     EXTREMES,
@@ -36,12 +37,9 @@ from bench.faults.spec import (
     OutOfRange,
     ProcessFault,
     Reorder,
-    check_faults,
     fault_to_dict,
     faults_for_node,
     faults_to_list,
-    parse_fault,
-    parse_faults,
     process_faults,
 )
 

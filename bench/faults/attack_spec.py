@@ -1,6 +1,6 @@
 """Attack fault specifications (issue 12): frozen dataclasses and their validation.
 
-:func:`bench.faults.spec.parse_fault` hands every type of :data:`ATTACK_TYPES` to
+:func:`bench.faults.parse.parse_fault` hands every type of :data:`ATTACK_TYPES` to
 :func:`parse_attack`; the stages that execute them are in :mod:`bench.faults.attacks`. Errors are
 :class:`bench.errors.ConfigError` naming the dotted field (``faults[0].frames[1].seq_delta``).
 
@@ -39,10 +39,9 @@ import ipaddress
 from dataclasses import dataclass
 from typing import Any, ClassVar, Optional
 
-from bench.faults.spec import (
-    ATTACK_TYPES, MAX_DELAY_S, MAX_TIME_S, FrameFault, _check_sender, _selector, _Windowed,
-)
-from bench.validation import Ctx, FieldBound, Obj, join, type_name
+from bench.faults.fields import check_sender, selector, window
+from bench.faults.spec import ATTACK_TYPES, MAX_DELAY_S, FrameFault, _Windowed
+from bench.validation import Ctx, Obj, join, type_name
 
 __all__ = [
     "ATTACK_TYPES", "ClockStep", "ControlFrame", "ControlInject", "CrossNode", "ForeignUnicast",
@@ -191,22 +190,16 @@ def _node(ctx: Ctx, o: Obj, allowed: tuple[str, ...], why: str) -> str:
     return node
 
 
-def _window(o: Obj, end: bool = True) -> tuple[float, Optional[float]]:
-    ts = o.number("t_start_s", 0.0, ge=0.0, le=MAX_TIME_S)
-    te = o.number("t_end_s", None, gt=FieldBound(ts), le=MAX_TIME_S) if end else None
-    return ts, te
-
-
 def _frame_common(ctx: Ctx, o: Obj, codec: Any, *, protected: bool) -> dict[str, Any]:
-    ts, te = _window(o)
+    ts, te = window(o)
     node = o.choice("node", ("plant", "driver", "bench"))
     msg = o.string("message", nonempty=True)
     if msg not in codec.messages:
         ctx.fail(o.at("message"), f"unknown message {msg!r}; the DBC has {', '.join(codec.messages)}")
     if protected and not codec.spec(msg).protected:
         ctx.fail(o.at("message"), f"{msg} is not E2E protected (no CRC / alive counter)")
-    _check_sender(ctx, o, codec, node, msg)
-    every_n, prob, seed = _selector(ctx, o)
+    check_sender(ctx, o, codec, node, msg)
+    every_n, prob, seed = selector(ctx, o)
     return dict(t_start_s=ts, t_end_s=te, node=node, message=msg, every_n=every_n, probability=prob, seed=seed)
 
 
@@ -257,20 +250,20 @@ def parse_attack(ctx: Ctx, path: str, data: dict[str, Any], kind: str, codec: An
     """Validate one attack fault mapping (``kind`` in :data:`ATTACK_TYPES`) at ``path``."""
     o = ctx.obj(path, data, KEYS[kind])
     if kind == "control_inject":
-        ts, _ = _window(o, end=False)
+        ts, _ = window(o, end=False)
         node = _node(ctx, o, ("bench",), "DriverControl is sent by the bench")
         items = ctx.sequence(o.at("frames"), o.raw("frames"), min_len=1, max_len=MAX_INJECT_FRAMES)
         fr = tuple(_control_frame(ctx, join(o.at("frames"), i), d, codec) for i, d in enumerate(items))
         return ControlInject(t_start_s=ts, node=node, frames=fr)
     if kind == "clock_step":
-        ts, te = _window(o)
+        ts, te = window(o)
         node = _node(ctx, o, ("driver", "plant"), "a child process; the bench's clock dates the recording")
         step = o.number("step_s", ge=-MAX_STEP_S, le=MAX_STEP_S)
         if step == 0.0:
             ctx.fail(o.at("step_s"), "must not be 0")
         return ClockStep(t_start_s=ts, t_end_s=te, node=node, step_s=step)
     if kind == "foreign_unicast":
-        ts, _ = _window(o, end=False)
+        ts, _ = window(o, end=False)
         node = _node(ctx, o, ("bench",), "the bench's injector knows the bus port")
         cmd = o.choice("command", _commands(codec), "ESTOP")
         nid = o.integer("node_id", None, ge=0, le=15)

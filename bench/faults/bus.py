@@ -43,7 +43,8 @@ from typing import Any
 from bench.errors import TransportError
 from bench.faults import attacks
 from bench.faults import payloads as pl
-from bench.faults.spec import Fault, NonFinite, OutOfRange, ProcessFault, check_faults
+from bench.faults.parse import check_faults
+from bench.faults.spec import Fault, NonFinite, OutOfRange, ProcessFault
 from bench.faults.stages import INF, Frame2, FrameStage, GenStage, Injection, make_stage
 from bench.protocol.codec import Codec
 

@@ -8,7 +8,8 @@ from collections.abc import Iterable
 from typing import Any
 
 from bench.errors import ConfigError
-from bench.faults.spec import Fault, check_faults, faults_to_list, parse_faults
+from bench.faults.parse import check_faults, parse_faults
+from bench.faults.spec import Fault, faults_to_list
 from bench.validation import Ctx
 
 __all__ = ["dump_faults_file", "load_faults_file"]

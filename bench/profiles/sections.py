@@ -7,7 +7,7 @@ import math
 import re
 from typing import Any, Optional
 
-from bench.faults.spec import parse_faults as parse_fault_list
+from bench.faults.parse import parse_faults as parse_fault_list
 from bench.mutants.catalog import MUTANT_NAMES
 from bench.profiles.model import (
     BIG,
