@@ -127,163 +127,170 @@ def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float
     in effect is the setpoint extrapolated over the ticks since it arrived (at most this many), as the
     driver tracks it (:func:`tau_d_in_effect`); without it, the setpoint's value held.
     """
-    ffm = feedforward_period_ticks
-    dt = 1.0 / rate_hz
-    tau_d = 0.0
-    have_setpoint = False
-    tick_of_seq: dict[int, int] = {}
-    # per-tick values in compact arrays: a long run's series must not cost hundreds of bytes a tick
-    enc_ticks = array("q")
-    enc_tau_d = array("d")
-    enc_tau_s = array("d")
-    enc_prev_seen = bytearray()
-    cmd = _Commands()
-    truth = array("d")  # (t, tau_s true, tau_d, tau_ext) per PlantTruth frame
-    tele = array("d")  # (t, tau_s, V, tau_d) per DriverTelemetry frame
-    last_tick: int | None = None
-    early: dict[int, tuple[float, bool, bool]] = {}
-    sp_values: list[float] = []
-    sp_dots: list[tuple[float, float]] = []
-    sp3 = (0.0, 0.0, 0.0)
-    sp_at: int | None = None  # the tick at which the setpoint in effect arrived
-    sp_index: list[int] = []
-    sp_k = 0
-    sp_tick: list[int] = []  # encoder ticks seen before each setpoint (its tick is the next one)
-    bad_frames = 0
-    rejected_by_node: dict[int, int] = {}
-    observer = SessionObserver(codec)
-    t0_ns = 0
-    for fr in rec.frames:
-        try:
-            d = codec.decode(fr.arbitration_id, fr.data)
-        except ProtocolError:
-            continue
-        name, s = d.name, d.signals
-        if not observer.valid(name, d.node_id, fr.data):
-            # a corrupt, repeated, replayed or other-session frame: recorded, never used
-            bad_frames += 1
-            continue
-        if name == "Heartbeat":
-            rejected_by_node[d.node_id] = int(s["RejectedFrames"])
-            continue
-        if name == "TorqueSetpoint":
-            # the stream index: the setpoint's frame count in its session (the bench sends setpoint k
-            # as frame k), which its 12-bit freshness binds into the CRC the observer checked
-            sp_k = observer.freshness_of(name, d.node_id) or 0
-            tau_d = float(s["TauD"])
-            sp_index.append(sp_k)
-            sp_values.append(tau_d)
-            sp_tick.append(len(enc_ticks))
-            sp3 = (tau_d, float(s["TauDDot"]), float(s["TauDDdot"]))
-            sp_dots.append(sp3[1:])
-            sp_at = None if last_tick is None else last_tick + 1
-            if not have_setpoint:
-                t0_ns = fr.log_time_ns
-            have_setpoint = True
-        elif name == "EncoderFeedback":
-            tick = _unwrap16(last_tick, int(s["Seq"]))
-            last_tick = tick
-            tick_of_seq[int(s["Seq"])] = tick
-            if early:
-                value = early.pop(int(s["Seq"]), None)
-                if value is not None:
-                    cmd.put(tick, value)
-            if not have_setpoint:
-                continue
-            enc_prev_seen.append((tick - 1) in cmd)  # bool -> 0/1
-            enc_ticks.append(tick)
-            if ffm:
-                if sp_at is None:
-                    sp_at = tick
-                enc_tau_d.append(tau_d_in_effect(*sp3, min(max(tick - sp_at, 0), ffm), rate_hz))
-            else:
-                enc_tau_d.append(tau_d)
-            th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), counts_per_rev)
-            enc_tau_s.append(k_nm_per_rad * th)
-        elif name == "MotorCommand":
-            seq = int(s["EchoSeq"])
-            value = (float(s["TauM"]), bool(s["Active"]), bool(s["Saturated"]))
-            tick = tick_of_seq.get(seq)
-            if tick is None:
-                # The host-local bus may hand the recorder a command before the encoder frame it
-                # answers (two senders, two CPUs): keep it until that frame shows up.
-                early[seq] = value
-                continue
-            cmd.put(tick, value)
-        elif name == "PlantTruth":
-            if not have_setpoint or last_tick is None:
-                continue
-            t = last_tick * dt
-            truth.extend((t, float(s["TauSTrue"]), tau_d if have_setpoint else math.nan, float(s["TauExt"])))
-        elif name == "DriverTelemetry":
-            if not have_setpoint:
-                continue
-            if last_tick is not None:
-                t = last_tick * dt
-            else:
-                t = (fr.log_time_ns - t0_ns) * 1e-9
-            tele.extend((t, float(s["TauS"]), float(s["V"]), tau_d if have_setpoint else math.nan))
-    abs_ticks = np.frombuffer(enc_ticks, dtype=np.int64) if len(enc_ticks) else np.zeros(0, np.int64)
-    ticks = abs_ticks
-    if ticks.size:
-        ticks = ticks - ticks[0]
-        tau_m, active, sat = cmd.lookup(abs_ticks)
-        source = "encoders"
-        t_s = ticks * dt
-        tau_s = np.frombuffer(enc_tau_s, dtype=np.float64)
-        tau_d_arr = np.frombuffer(enc_tau_d, dtype=np.float64)
-    else:
-        source = "telemetry"
-        te0 = np.asarray(tele, dtype=float).reshape(-1, 4)
-        t_s, tau_s, tau_d_arr = te0[:, 0].copy(), te0[:, 1].copy(), te0[:, 3].copy()
-        tau_m = np.full(t_s.shape, math.nan)
-        active = np.zeros(t_s.shape, bool)
-        sat = np.zeros(t_s.shape, bool)
-    tr = np.asarray(truth, dtype=float).reshape(-1, 4)
-    if setpoint_period_ticks and ticks.size and sp_values:
-        sp = np.asarray(sp_values)
-        spd = np.asarray(sp_dots, dtype=float).reshape(-1, 2)
-        m = setpoint_period_ticks
+    walk = _FrameWalk(codec, rate_hz=rate_hz, k_nm_per_rad=k_nm_per_rad, counts_per_rev=counts_per_rev,
+                      ffm=feedforward_period_ticks)
+    walk.run(rec.frames)
+    return walk.series(duration_s, setpoint_period_ticks)
 
-        def in_effect(tk: np.ndarray) -> np.ndarray:
-            k = np.maximum(np.minimum(tk // m, sp.size - 1), 0)
-            if not ffm:
-                return sp[k]
-            return tau_d_in_effect(sp[k], spd[k, 0], spd[k, 1], np.minimum(np.maximum(tk - k * m, 0), ffm), rate_hz)
 
-        tau_d_arr = in_effect(ticks)
-        if tr.size:
-            tr[:, 2] = in_effect(np.round(tr[:, 0] / dt - enc_ticks[0]).astype(np.int64))
-    te = np.asarray(tele, dtype=float).reshape(-1, 4)
-    # setpoints that arrived within the profile's duration (before tick index n_keep of the kept ticks)
-    n_keep = int(np.sum(t_s < duration_s - 0.5 * dt))
-    sp_in = np.asarray(sp_tick, dtype=np.int64) < max(n_keep, 1)
-    t_first = enc_ticks[0] * dt if enc_ticks else 0.0
-    keep = t_s < duration_s - 0.5 * dt
-    prev_seen = (np.frombuffer(enc_prev_seen, dtype=np.uint8)[keep] != 0) if ticks.size else np.zeros(0, bool)
-    t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
-    tr = tr[tr[:, 0] - t_first < duration_s - 0.5 * dt]
-    te = te[te[:, 0] - t_first < duration_s - 0.5 * dt]
-    return RunSeries(
-        t_s=t_s,
-        tau_d_nm=tau_d_arr,
-        tau_s_nm=tau_s,
-        tau_m_nm=tau_m,
-        active=active,
-        saturated=sat,
-        truth_t_s=tr[:, 0] - t_first,
-        truth_tau_s_nm=tr[:, 1],
-        truth_tau_d_nm=tr[:, 2],
-        truth_tau_ext_nm=tr[:, 3],
-        telemetry_t_s=te[:, 0] - t_first,
-        telemetry_tau_s_nm=te[:, 1],
-        telemetry_v=te[:, 2],
-        commands_without_encoder=len(early),
-        bad_frames=bad_frames,
-        rejected_by_node=rejected_by_node,
-        source=source,
-        setpoint_index=np.asarray(sp_index, dtype=np.int64)[sp_in],
-        setpoint_tau_d_nm=np.asarray(sp_values, dtype=float)[sp_in],
-        tick0=int(enc_ticks[0]) if enc_ticks else 0,
-        order_misses=int(np.sum(~prev_seen[1:])) if prev_seen.size > 1 else 0,
-    )
+class _FrameWalk:
+    """One pass over a recording's frames in arrival order, kept in compact arrays (a long run's series
+    must not cost hundreds of bytes a tick); :meth:`series` turns them into a :class:`RunSeries`."""
+
+    def __init__(self, codec: Any, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int,
+                 ffm: int | None) -> None:
+        self.codec, self.rate_hz, self.dt = codec, rate_hz, 1.0 / rate_hz
+        self.k_nm_per_rad, self.counts_per_rev, self.ffm = k_nm_per_rad, counts_per_rev, ffm
+        self.observer = SessionObserver(codec)
+        self.tau_d = 0.0
+        self.have_setpoint = False
+        self.tick_of_seq: dict[int, int] = {}
+        self.enc_ticks = array("q")
+        self.enc_tau_d = array("d")
+        self.enc_tau_s = array("d")
+        self.enc_prev_seen = bytearray()
+        self.cmd = _Commands()
+        self.truth = array("d")  # (t, tau_s true, tau_d, tau_ext) per PlantTruth frame
+        self.tele = array("d")  # (t, tau_s, V, tau_d) per DriverTelemetry frame
+        self.last_tick: int | None = None
+        self.early: dict[int, tuple[float, bool, bool]] = {}
+        self.sp_values: list[float] = []
+        self.sp_dots: list[tuple[float, float]] = []
+        self.sp3 = (0.0, 0.0, 0.0)
+        self.sp_at: int | None = None  # the tick at which the setpoint in effect arrived
+        self.sp_index: list[int] = []
+        self.sp_tick: list[int] = []  # encoder ticks seen before each setpoint (its tick is the next one)
+        self.bad_frames = 0
+        self.rejected_by_node: dict[int, int] = {}
+        self.t0_ns = 0
+
+    def run(self, frames: Any) -> None:
+        """Take every frame that decodes and passes its receiver's checks (the others count as bad)."""
+        for fr in frames:
+            try:
+                d = self.codec.decode(fr.arbitration_id, fr.data)
+            except ProtocolError:
+                continue
+            name, s = d.name, d.signals
+            if not self.observer.valid(name, d.node_id, fr.data):
+                # a corrupt, repeated, replayed or other-session frame: recorded, never used
+                self.bad_frames += 1
+                continue
+            if name == "Heartbeat":
+                self.rejected_by_node[d.node_id] = int(s["RejectedFrames"])
+            elif name == "TorqueSetpoint":
+                self._setpoint(d.node_id, s, fr.log_time_ns)
+            elif name == "EncoderFeedback":
+                self._encoder(s)
+            elif name == "MotorCommand":
+                self._command(s)
+            elif name == "PlantTruth":
+                if self.have_setpoint and self.last_tick is not None:
+                    self.truth.extend((self.last_tick * self.dt, float(s["TauSTrue"]), self.tau_d,
+                                       float(s["TauExt"])))
+            elif name == "DriverTelemetry" and self.have_setpoint:
+                t = self.last_tick * self.dt if self.last_tick is not None else (fr.log_time_ns - self.t0_ns) * 1e-9
+                self.tele.extend((t, float(s["TauS"]), float(s["V"]), self.tau_d))
+
+    def _setpoint(self, node_id: int, s: dict[str, Any], log_time_ns: int) -> None:
+        # the stream index: the setpoint's frame count in its session (the bench sends setpoint k
+        # as frame k), which its 12-bit freshness binds into the CRC the observer checked
+        self.tau_d = tau_d = float(s["TauD"])
+        self.sp_index.append(self.observer.freshness_of("TorqueSetpoint", node_id) or 0)
+        self.sp_values.append(tau_d)
+        self.sp_tick.append(len(self.enc_ticks))
+        self.sp3 = (tau_d, float(s["TauDDot"]), float(s["TauDDdot"]))
+        self.sp_dots.append(self.sp3[1:])
+        self.sp_at = None if self.last_tick is None else self.last_tick + 1
+        if not self.have_setpoint:
+            self.t0_ns = log_time_ns
+        self.have_setpoint = True
+
+    def _encoder(self, s: dict[str, Any]) -> None:
+        seq = int(s["Seq"])
+        tick = _unwrap16(self.last_tick, seq)
+        self.last_tick = tick
+        self.tick_of_seq[seq] = tick
+        if self.early:
+            value = self.early.pop(seq, None)
+            if value is not None:
+                self.cmd.put(tick, value)
+        if not self.have_setpoint:
+            return
+        self.enc_prev_seen.append((tick - 1) in self.cmd)  # bool -> 0/1
+        self.enc_ticks.append(tick)
+        if self.ffm:
+            if self.sp_at is None:
+                self.sp_at = tick
+            self.enc_tau_d.append(tau_d_in_effect(*self.sp3, min(max(tick - self.sp_at, 0), self.ffm), self.rate_hz))
+        else:
+            self.enc_tau_d.append(self.tau_d)
+        th = theta_delta_from_counts(int(s["MotorCounts"]), int(s["JointCounts"]), self.counts_per_rev)
+        self.enc_tau_s.append(self.k_nm_per_rad * th)
+
+    def _command(self, s: dict[str, Any]) -> None:
+        seq = int(s["EchoSeq"])
+        value = (float(s["TauM"]), bool(s["Active"]), bool(s["Saturated"]))
+        tick = self.tick_of_seq.get(seq)
+        if tick is None:
+            # The host-local bus may hand the recorder a command before the encoder frame it
+            # answers (two senders, two CPUs): keep it until that frame shows up.
+            self.early[seq] = value
+            return
+        self.cmd.put(tick, value)
+
+    def _per_tick(self) -> tuple[np.ndarray, str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                 np.ndarray]:
+        """ticks (from 0), source, t_s, tau_s, tau_d, tau_m, active, saturated."""
+        abs_ticks = np.frombuffer(self.enc_ticks, dtype=np.int64) if len(self.enc_ticks) else np.zeros(0, np.int64)
+        if abs_ticks.size:
+            ticks = abs_ticks - abs_ticks[0]
+            tau_m, active, sat = self.cmd.lookup(abs_ticks)
+            return (ticks, "encoders", ticks * self.dt, np.frombuffer(self.enc_tau_s, dtype=np.float64),
+                    np.frombuffer(self.enc_tau_d, dtype=np.float64), tau_m, active, sat)
+        te0 = np.asarray(self.tele, dtype=float).reshape(-1, 4)
+        t_s = te0[:, 0].copy()
+        return (abs_ticks, "telemetry", t_s, te0[:, 1].copy(), te0[:, 3].copy(), np.full(t_s.shape, math.nan),
+                np.zeros(t_s.shape, bool), np.zeros(t_s.shape, bool))
+
+    def _in_effect(self, tk: np.ndarray, m: int) -> np.ndarray:
+        """tau_d in effect at ticks ``tk`` when setpoint k holds for ticks [k*m, (k+1)*m)."""
+        sp = np.asarray(self.sp_values)
+        spd = np.asarray(self.sp_dots, dtype=float).reshape(-1, 2)
+        k = np.maximum(np.minimum(tk // m, sp.size - 1), 0)
+        if not self.ffm:
+            return sp[k]
+        return tau_d_in_effect(sp[k], spd[k, 0], spd[k, 1], np.minimum(np.maximum(tk - k * m, 0), self.ffm),
+                               self.rate_hz)
+
+    def series(self, duration_s: float, setpoint_period_ticks: int | None) -> RunSeries:
+        """The walked frames as a :class:`RunSeries` trimmed to ``duration_s`` (see :func:`extract_series`)."""
+        dt, enc_ticks = self.dt, self.enc_ticks
+        ticks, source, t_s, tau_s, tau_d_arr, tau_m, active, sat = self._per_tick()
+        tr = np.asarray(self.truth, dtype=float).reshape(-1, 4)
+        if setpoint_period_ticks and ticks.size and self.sp_values:
+            tau_d_arr = self._in_effect(ticks, setpoint_period_ticks)
+            if tr.size:
+                tr[:, 2] = self._in_effect(np.round(tr[:, 0] / dt - enc_ticks[0]).astype(np.int64),
+                                           setpoint_period_ticks)
+        te = np.asarray(self.tele, dtype=float).reshape(-1, 4)
+        # setpoints that arrived within the profile's duration (before tick index n_keep of the kept ticks)
+        n_keep = int(np.sum(t_s < duration_s - 0.5 * dt))
+        sp_in = np.asarray(self.sp_tick, dtype=np.int64) < max(n_keep, 1)
+        t_first = enc_ticks[0] * dt if enc_ticks else 0.0
+        keep = t_s < duration_s - 0.5 * dt
+        prev_seen = (np.frombuffer(self.enc_prev_seen, dtype=np.uint8)[keep] != 0) if ticks.size else np.zeros(0, bool)
+        t_s, tau_s, tau_d_arr, tau_m, active, sat = (a[keep] for a in (t_s, tau_s, tau_d_arr, tau_m, active, sat))
+        tr = tr[tr[:, 0] - t_first < duration_s - 0.5 * dt]
+        te = te[te[:, 0] - t_first < duration_s - 0.5 * dt]
+        return RunSeries(
+            t_s=t_s, tau_d_nm=tau_d_arr, tau_s_nm=tau_s, tau_m_nm=tau_m, active=active, saturated=sat,
+            truth_t_s=tr[:, 0] - t_first, truth_tau_s_nm=tr[:, 1], truth_tau_d_nm=tr[:, 2],
+            truth_tau_ext_nm=tr[:, 3], telemetry_t_s=te[:, 0] - t_first, telemetry_tau_s_nm=te[:, 1],
+            telemetry_v=te[:, 2], commands_without_encoder=len(self.early), bad_frames=self.bad_frames,
+            rejected_by_node=self.rejected_by_node, source=source,
+            setpoint_index=np.asarray(self.sp_index, dtype=np.int64)[sp_in],
+            setpoint_tau_d_nm=np.asarray(self.sp_values, dtype=float)[sp_in],
+            tick0=int(enc_ticks[0]) if enc_ticks else 0,
+            order_misses=int(np.sum(~prev_seen[1:])) if prev_seen.size > 1 else 0,
+        )
