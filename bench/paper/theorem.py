@@ -42,6 +42,7 @@ smaller, see ``consistent_start``.)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,15 @@ def _ref(t: float, a: float, w: float) -> tuple[float, float, float, float]:
     return a * s, a * w * c, -a * w * w * s, -a * w * w * w * c
 
 
+def _rk4(f: Callable[[float, tuple], tuple], t: float, x: tuple, h: float) -> tuple:
+    """One classic RK4 step of ``x' = f(t, x)`` on tuples (float for float, as the loop needs)."""
+    k1 = f(t, x)
+    k2 = f(t + 0.5 * h, tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
+    k3 = f(t + 0.5 * h, tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)))
+    k4 = f(t + h, tuple(xi + h * ki for xi, ki in zip(x, k3)))
+    return tuple(xi + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4) for xi, a1, a2, a3, a4 in zip(x, k1, k2, k3, k4))
+
+
 def run_pair(eps_inv: float, cfg: TheoremConfig, p: WeightedLinkParams | None = None) -> dict:
     """Integrate the full-order closed loop and the rigid one side by side; return the differences."""
     p = p or WeightedLinkParams()
@@ -79,8 +89,7 @@ def run_pair(eps_inv: float, cfg: TheoremConfig, p: WeightedLinkParams | None = 
     cv = p.joint_damping_nms
     if p.joint_coulomb_nm != 0.0:
         raise ValueError("theorem runs use a smooth H (joint_coulomb_nm = 0)")
-    qp = ResClfQp(J, b, k, 1.0 / eps_inv)
-    cmd = qp.command
+    cmd = ResClfQp(J, b, k, 1.0 / eps_inv).command
     a, w = cfg.ref_amplitude_rad, 2.0 * math.pi * cfg.ref_freq_hz
     kp, kd, ff = cfg.kp, cfg.kd, cfg.feedforward
 
@@ -108,19 +117,20 @@ def run_pair(eps_inv: float, cfg: TheoremConfig, p: WeightedLinkParams | None = 
         u, _, _ = ud(t, q, qd)
         return qd, (u - mgl * math.sin(q) - cv * qd) / M
 
-    def rk4(f, t, x, h):
-        k1 = f(t, x)
-        k2 = f(t + 0.5 * h, tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
-        k3 = f(t + 0.5 * h, tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)))
-        k4 = f(t + h, tuple(xi + h * ki for xi, ki in zip(x, k3)))
-        return tuple(xi + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4) for xi, a1, a2, a3, a4 in zip(x, k1, k2, k3, k4))
-
     xf: tuple = (0.0, 0.0, 0.0, 0.0)
     if cfg.consistent_start:
         u0, _, _ = ud(0.0, 0.0, 0.0)
-        qdd0 = (u0 - 0.0) / M  # rigid acceleration at rest with the spring at u0 (gravity 0 at q=0)
+        qdd0 = u0 / M  # rigid acceleration at rest with the spring at u0 (gravity 0 at q=0)
         u_dot0 = M * (_ref(0, a, w)[3] - kd * (qdd0 - _ref(0, a, w)[2])) + cv * qdd0 - M * kp * (0 - _ref(0, a, w)[1])
         xf = (0.0, 0.0, u0 / k, u_dot0 / k)  # e(0) = 0, e'(0) = 0 (motor rate gives tau_s' = u_d')
+    out = _compare(f_full, f_rigid, ud, xf, cfg, k, lambda t: _ref(t, a, w)[0])
+    return {"eps_inv": eps_inv, **out}
+
+
+def _compare(f_full: Callable, f_rigid: Callable, ud: Callable, xf: tuple, cfg: TheoremConfig, k: float,
+             ref: Callable[[float], float]) -> dict:
+    """Step both loops over the run: the largest differences in y and y', the full loop's late torque
+    error against u_d, and the rigid loop's own tracking error."""
     xr: tuple = (0.0, 0.0)
     h = cfg.dt_s
     n = int(round(cfg.duration_s / h))
@@ -130,8 +140,8 @@ def run_pair(eps_inv: float, cfg: TheoremConfig, p: WeightedLinkParams | None = 
     y_rigid_max = 0.0
     for i in range(n):
         t = i * h
-        xf = rk4(f_full, t, xf, h)
-        xr = rk4(f_rigid, t, xr, h)
+        xf = _rk4(f_full, t, xf, h)
+        xr = _rk4(f_rigid, t, xr, h)
         dq = abs(xf[0] - xr[0])
         dqd = abs(xf[1] - xr[1])
         if dq > dq_max:
@@ -139,15 +149,14 @@ def run_pair(eps_inv: float, cfg: TheoremConfig, p: WeightedLinkParams | None = 
         if dqd > dqd_max:
             dqd_max = dqd
         if t >= t_late:
-            u, y, _ = ud(t + h, xf[0], xf[1])
+            u, _y, _ = ud(t + h, xf[0], xf[1])
             e = abs(k * (xf[2] - xf[0]) - u)
             if e > e_max_late:
                 e_max_late = e
-        yr = abs(xr[0] - _ref(t + h, a, w)[0])
+        yr = abs(xr[0] - ref(t + h))
         if yr > y_rigid_max:
             y_rigid_max = yr
     return {
-        "eps_inv": eps_inv,
         "max_abs_y_diff_rad": dq_max,
         "max_abs_ydot_diff_rad_s": dqd_max,
         "max_abs_torque_error_late_nm": e_max_late,
