@@ -184,13 +184,3 @@ class TickRanges:
         out = TickRanges()
         out.ranges = [list(x) for x in self.ranges]
         return out
-
-
-def count_in(ranges: list[list[int]], lo: int, hi: int) -> int:
-    """How many ticks of ``ranges`` (``[first, count]`` runs) lie in [lo, hi)."""
-    n = 0
-    for first, cnt in ranges:
-        a, b = max(first, lo), min(first + cnt, hi)
-        if b > a:
-            n += b - a
-    return n

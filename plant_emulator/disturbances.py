@@ -131,12 +131,6 @@ class Push:
             return self.peak_nm * rest / r
         return self.peak_nm
 
-    def area_nms(self) -> float:
-        """Impulse (N m s): ``2 peak duration / pi`` (half sine) or ``peak (duration - ramp)``."""
-        if self.shape == "half_sine":
-            return 2.0 * self.peak_nm * self.duration_s / math.pi
-        return self.peak_nm * (self.duration_s - self.ramp_s)
-
     def torque(self, t: float, q: Real, q_dot: Real) -> Real:
         """Torque at ``t`` (independent of the joint state)."""
         return _like_q(self.value(t), q)

@@ -23,7 +23,7 @@ import numpy as np
 
 from plant_emulator.errors import ModelError
 
-__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "EncoderPair", "noise_block", "noise_blocks", "counts_to_angle"]
+__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "noise_block", "noise_blocks"]
 
 CPR_MIN: int = 2**8
 CPR_MAX: int = 2**18
@@ -80,14 +80,6 @@ def noise_blocks(seeds: Sequence[int], n_ticks: int, noise_counts: Union[float, 
     if len(sig) != len(seeds):
         raise ModelError(f"noise_counts: needs one value per seed ({len(seeds)}), got {len(sig)}")
     return np.stack([noise_block(s, n_ticks, g) for s, g in zip(seeds, sig)]) if seeds else np.zeros((0, n_ticks))
-
-
-def counts_to_angle(counts: Union[int, np.ndarray], counts_per_rev: int) -> Union[float, np.ndarray]:
-    """Angle (rad) in ``[0, 2 pi)`` of a count value (inverse of quantization, without wrap resolution)."""
-    cpr = _check_cpr(counts_per_rev)
-    if isinstance(counts, np.ndarray):
-        return counts.astype(float) * (_TWO_PI / cpr)
-    return float(counts) * (_TWO_PI / cpr)
 
 
 class Encoder:
@@ -167,24 +159,3 @@ class Encoder:
                 raise ModelError(f"tick: {tick} outside the noise block of {noise.shape[1]} ticks")
             v = v + noise[:, tick]
         return np.floor(v + 0.5).astype(np.int64) % self.counts_per_rev
-
-
-class EncoderPair:
-    """Motor-side and joint-side encoders of one SEA."""
-
-    def __init__(self, motor: Encoder, joint: Encoder) -> None:
-        if not isinstance(motor, Encoder):
-            raise ModelError(f"motor: must be an Encoder, got {type(motor).__name__}")
-        if not isinstance(joint, Encoder):
-            raise ModelError(f"joint: must be an Encoder, got {type(joint).__name__}")
-        self.motor = motor
-        self.joint = joint
-
-    def prepare(self, n_ticks: int) -> None:
-        """Draw both noise blocks up front."""
-        self.motor.prepare(n_ticks)
-        self.joint.prepare(n_ticks)
-
-    def counts(self, motor_angle_rad: float, joint_angle_rad: float, tick: int) -> tuple[int, int]:
-        """``(motor_counts, joint_counts)`` at ``tick``."""
-        return self.motor.counts(motor_angle_rad, tick), self.joint.counts(joint_angle_rad, tick)

@@ -41,9 +41,7 @@ __all__ = [
     "weighted_link",
     "rigid_link",
     "spring_torque",
-    "spring_deflection",
     "joint_state",
-    "joint_angles",
     "motor_angle",
     "n_states",
     "model_for",
@@ -265,15 +263,6 @@ def rigid_link(t: float, x: State, u: Sequence[Real], p: WeightedLinkParams) -> 
 rigid_link.joint_indices = (0, 1)  # type: ignore[attr-defined]
 
 
-def spring_deflection(x: State) -> Real:
-    """Spring deflection theta_delta (rad): ``theta`` (locked, 2 states) or ``q_m - q`` (4 states)."""
-    if len(x) == 2:
-        return x[0]
-    if len(x) == 4:
-        return x[2] - x[0]
-    raise ModelError(f"x: expected 2 (locked) or 4 (weighted link) states, got {len(x)}")
-
-
 def spring_torque(x: State, p: PlantParams) -> Real:
     """Spring torque tau_s = k * theta_delta (N m): ``k*theta`` (locked) or ``k*(q_m - q)``."""
     if isinstance(p, LockedParams):
@@ -302,11 +291,6 @@ def motor_angle(x: State) -> Real:
     if len(x) == 4:
         return x[2]
     raise ModelError(f"x: expected 2 (locked) or 4 (weighted link) states, got {len(x)}")
-
-
-def joint_angles(x: State) -> tuple[Real, Real]:
-    """``(q_m, q)``: motor and joint angle (rad), what the two encoders see (locked: q = 0)."""
-    return motor_angle(x), joint_state(x)[0]
 
 
 def n_states(p: PlantParams) -> int:

@@ -22,7 +22,6 @@ def test_half_sine_push() -> None:
     assert p.value(1.1) == pytest.approx(4.0)
     assert p.value(0.999) == 0.0 and p.value(1.2001) == 0.0 and p.value(1.05) == pytest.approx(4.0 * math.sin(math.pi / 4))
     assert _area(p.value, 0.9, 1.3) == pytest.approx(2 * 4.0 * 0.2 / math.pi, rel=1e-5)
-    assert p.area_nms() == pytest.approx(2 * 4.0 * 0.2 / math.pi)
 
 
 def test_trapezoid_push() -> None:

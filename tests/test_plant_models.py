@@ -15,14 +15,12 @@ from plant_emulator.models import (
     LockedParams,
     WeightedLinkParams,
     equilibrium_state,
-    joint_angles,
     joint_state,
     locked_output,
     model_for,
     motor_angle,
     n_states,
     rigid_link,
-    spring_deflection,
     spring_torque,
     weighted_link,
 )
@@ -242,10 +240,8 @@ def test_helpers() -> None:
     xl, xw = (0.02, 0.5), (0.1, 0.2, 0.13, 0.4)
     assert joint_state(xl) == (0.0, 0.0) and joint_state(xw) == (0.1, 0.2)
     assert motor_angle(xl) == 0.02 and motor_angle(xw) == 0.13
-    assert spring_deflection(xl) == 0.02 and spring_deflection(xw) == pytest.approx(0.03)
     assert spring_torque(xw, wp) == pytest.approx(300.0 * 0.03)
-    assert joint_angles(xw) == (0.13, 0.1) and joint_angles(xl) == (0.02, 0.0)
     q, qd = joint_state(np.zeros((2, 3)))
     assert q.shape == (3,) and not q.any()
     with pytest.raises(ModelError, match="^x: "):
-        spring_deflection((1.0, 2.0, 3.0))
+        motor_angle((1.0, 2.0, 3.0))

@@ -16,7 +16,7 @@ import shutil
 import pytest
 
 from bench.errors import ConfigError
-from bench.procutil import StallMeter, TickRanges, count_in
+from bench.procutil import StallMeter, TickRanges
 from bench.profiles import DEFAULT_REALTIME_BUDGET, Limit, load_profile
 from bench.protocol import AliveCounter, Codec, frames
 from bench.recording import read_recording
@@ -153,8 +153,6 @@ def test_tick_ranges():
     for t in (3, 4, 5, 9, 10, 20):
         r.add(t)
     assert r.ranges == [[3, 3], [9, 2], [20, 1]]
-    assert count_in(r.ranges, 4, 10) == 3
-    assert count_in(r.ranges, 0, 100) == 6
 
 
 # ------------------------------------------------------------------ the verdict, from the recording alone

@@ -30,10 +30,6 @@ class SessionObserver:
         self._grant_class = codec.spec("SessionGrant").message_class
         self._ctl_class = codec.spec("DriverControl").message_class
 
-    def session_of(self, node_id: int) -> int:
-        """The session last granted by driver ``node_id`` (0: none seen)."""
-        return self.sessions.get(node_id, 0)
-
     def valid(self, name: str, node_id: int, data: bytes) -> bool:
         """True if ``data`` (a frame of message ``name`` for ``node_id``) passes its E2E check.
 
