@@ -41,6 +41,7 @@ import can
 import msgpack
 
 from bench.errors import ConfigError, TransportError
+from bench.protocol.layout import MAX_STD_ID
 
 HOST_LOCAL = "udp_multicast"
 _HOST_LOCAL_NET = ipaddress.ip_network("ff11::/16")
@@ -364,7 +365,7 @@ class Bus:
                     continue
             except (ValueError, KeyError, TypeError, AttributeError, msgpack.UnpackException):
                 continue  # not a python-can datagram: nothing for a CAN node
-            if fid.__class__ is not int or not 0 <= fid <= 0x7FF or not isinstance(data, bytes) \
+            if fid.__class__ is not int or not 0 <= fid <= MAX_STD_ID or not isinstance(data, bytes) \
                     or len(data) > max_len:
                 continue
             if echoes and echoes[0] == (fid, data):

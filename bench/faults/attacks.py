@@ -19,6 +19,8 @@ from bench.faults import payloads as pl
 from bench.faults.attack_spec import ClockStep, ControlFrame, ControlInject, CrossNode, ForeignUnicast, Replay, SetSignals
 from bench.faults.stages import INF, Frame2, FrameStage, Stage
 from bench.protocol import frames
+from bench.protocol.e2e import COUNTER_MODULO
+from bench.protocol.layout import COUNTER_SIGNAL, split_id
 
 if TYPE_CHECKING:
     from bench.faults.bus import FaultyBus
@@ -112,13 +114,13 @@ class _ControlInjectStage(_AlwaysOn):
             session = (t.session + f.session_delta) & 0xFFFF
             if not session & 0xFF:  # low byte 0 is "no session": the driver never grants it
                 session = (session + (1 if f.session_delta > 0 else -1)) & 0xFFFF
-            _fid, data = frames.driver_control(self.codec, f.command, seq, node_id=fid & 0xF, session=session)
+            _fid, data = frames.driver_control(self.codec, f.command, seq, node_id=split_id(fid)[1], session=session)
             detail["session"] = session
             return fid, data, detail
         ms = self.mspec
         new = pl.set_raw(tpl, ms.by_name["Command"], self.codec.choice_value("DriverControl", "Command", f.command))
         new = pl.set_raw(new, ms.by_name["Seq"], seq)
-        new = pl.set_raw(new, ms.by_name["AliveCounter"], seq & 0x0F)
+        new = pl.set_raw(new, ms.by_name[COUNTER_SIGNAL], seq % COUNTER_MODULO)
         detail["session"] = t.session
         return fid, pl.fix_crc(ms, new, tpl), detail  # valid in the template's context, unknown to us
 
@@ -156,7 +158,7 @@ class _CrossNodeStage(FrameStage):
         ms = self.bus._spec_of(fid)
         if not self.matches(fid) or ms is None or len(data) != ms.length or not self.select():
             return [(fid, data)]
-        new = pl.rebind_node(self.bus._codec, ms.name, data, fid & 0xF, self.spec.node_id)
+        new = pl.rebind_node(self.bus._codec, ms.name, data, split_id(fid)[1], self.spec.node_id)
         self.record(now, fid, data, (new,), now, context_node=self.spec.node_id)
         return [(fid, new)]
 

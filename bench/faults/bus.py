@@ -47,6 +47,7 @@ from bench.faults.parse import check_faults
 from bench.faults.spec import Fault, NonFinite, OutOfRange, ProcessFault
 from bench.faults.stages import INF, Frame2, FrameStage, GenStage, Injection, make_stage
 from bench.protocol.codec import Codec
+from bench.protocol.layout import NODE_BITS
 
 __all__ = ["FaultyBus", "Injection", "read_log"]
 
@@ -176,7 +177,7 @@ class FaultyBus:
             if self._slow:
                 self._send_slow(arbitration_id, bytes(data), now)
                 return
-        elif self._arm_class is not None and arbitration_id >> 4 == self._arm_class:
+        elif self._arm_class is not None and arbitration_id >> NODE_BITS == self._arm_class:
             self.arm()
             self.send(arbitration_id, data)
             return
@@ -184,14 +185,14 @@ class FaultyBus:
 
     def _send_slow(self, fid: int, data: bytes, now: float) -> None:
         oc = self._on_classes
-        if oc is not None and fid >> 4 not in oc and not self._shift and not self._track:
+        if oc is not None and fid >> NODE_BITS not in oc and not self._shift and not self._track:
             self._inner.send(fid, data)  # no open fault window concerns this message
             return
         sh = self._shift.get(fid)
         if sh:
             ms = self._spec_of(fid)
             if ms is not None and ms.protected and len(data) == ms.length:
-                data = pl.set_counter(ms, data, (data[1] & 0x0F) + sh)
+                data = pl.set_counter(ms, data, ms.alive_counter(data) + sh)
         self._pipe(0, [(fid, data)], now)
 
     def _pipe(self, start: int, frames: list[Frame2], now: float) -> None:
@@ -212,9 +213,9 @@ class FaultyBus:
             self._wire(fid, data)
 
     def _wire(self, fid: int, data: bytes) -> None:
-        if self._track and fid >> 4 in self._track:
+        if self._track and fid >> NODE_BITS in self._track:
             self._last[fid] = data
-            self._last_fid[fid >> 4] = fid
+            self._last_fid[fid >> NODE_BITS] = fid
         self._inner.send(fid, data)
 
     def _inject(self, stage: GenStage, now: float, fid: int, data: bytes) -> None:
@@ -245,7 +246,7 @@ class FaultyBus:
                     wait = to_event if wait is None else min(wait, to_event)
             fr = self._inner.recv(wait)
             if fr is not None:
-                if self._t0 is None and self._arm_class is not None and fr.arbitration_id >> 4 == self._arm_class:
+                if self._t0 is None and self._arm_class is not None and fr.arbitration_id >> NODE_BITS == self._arm_class:
                     self.arm()
                 return fr
             t_after = clock()
@@ -311,10 +312,10 @@ class FaultyBus:
 
     # ---------------------------------------------------------------- helpers
     def _spec_of(self, fid: int) -> Any:
-        return self._classes.get(fid >> 4)
+        return self._classes.get(fid >> NODE_BITS)
 
     def _name(self, fid: int) -> str | None:
-        s = self._classes.get(fid >> 4)
+        s = self._classes.get(fid >> NODE_BITS)
         return None if s is None else s.name
 
 

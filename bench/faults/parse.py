@@ -43,6 +43,7 @@ from bench.faults.spec import (
     ProcessFault,
     Reorder,
 )
+from bench.protocol.layout import MAX_STD_ID
 from bench.validation import Ctx, Obj, join, type_name
 
 __all__ = ["check_faults", "parse_fault", "parse_faults"]
@@ -154,7 +155,7 @@ def _generator_fault(ctx: Ctx, o: Obj, codec: Any, kind: str, ts: float, te: Opt
                      node: str) -> Flood | Foreign:
     rate = o.number("rate_hz", gt=0.0, le=MAX_RATE_HZ)
     if kind == "flood":
-        fid = o.integer("id", 0, ge=0, le=0x7FF)
+        fid = o.integer("id", 0, ge=0, le=MAX_STD_ID)
         payload = _payload(ctx, o.at("payload"), o.raw("payload")) if o.has("payload") else bytes(8)
         return Flood(t_start_s=ts, t_end_s=te, node=node, rate_hz=rate, id=fid, payload=payload)
     msg = message(ctx, o, codec)

@@ -17,16 +17,17 @@ from typing import Any
 
 from bench.protocol.codec import Codec, MessageSpec, SignalSpec
 from bench.protocol.e2e import crc_delta
+from bench.protocol.layout import COUNTER_SIGNAL, CRC_SIGNAL, MAX_MESSAGE_CLASS, make_id
 
 __all__ = [
-    "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "extreme_raw", "fix_crc",
+    "FLOAT32_MAX_BITS", "NONFINITE_BITS", "bad_value_payload", "complement_crc", "extreme_raw", "fix_crc",
     "nominal_payload", "physical_raw", "random_payload", "rebind_node", "set_counter", "set_raw",
     "unknown_ids", "value_targets",
 ]
 
 FLOAT32_MAX_BITS = 0x7F7FFFFF
 NONFINITE_BITS = {"nan": 0x7FC00000, "inf": 0x7F800000, "-inf": 0xFF800000}
-_E2E = ("CRC", "AliveCounter")
+_E2E = (CRC_SIGNAL, COUNTER_SIGNAL)
 
 
 def set_raw(data: bytes, sg: SignalSpec, raw: int) -> bytes:
@@ -59,11 +60,16 @@ def fix_crc(spec: MessageSpec, data: bytes, like: bytes) -> bytes:
     return bytes((like[0] ^ crc_delta(like, data),)) + data[1:]
 
 
+def complement_crc(spec: MessageSpec, data: bytes) -> bytes:
+    """``data`` with every bit of its CRC field flipped: a CRC that is wrong whatever the context."""
+    crc = spec.by_name[CRC_SIGNAL]
+    return set_raw(data, crc, crc.raw_bits(data) ^ ((1 << crc.length) - 1))
+
+
 def set_counter(spec: MessageSpec, data: bytes, counter: int) -> bytes:
-    """Alive counter (low nibble of byte 1) = ``counter``, CRC recomputed for ``data``'s context."""
-    b = bytearray(data)
-    b[1] = (b[1] & 0xF0) | (counter & 0x0F)
-    return fix_crc(spec, bytes(b), data)
+    """Alive counter = ``counter`` (its low bits: the field's width, from the DBC), CRC recomputed for
+    ``data``'s context."""
+    return fix_crc(spec, set_raw(data, spec.by_name[COUNTER_SIGNAL], counter), data)
 
 
 def value_targets(codec: Codec, name: str, signals: tuple[str, ...] | None, *,
@@ -110,7 +116,7 @@ def nominal_payload(codec: Codec, name: str, node_id: int, counter: int = 0) -> 
 def unknown_ids(codec: Codec, node_id: int = 1) -> list[int]:
     """One arbitration id (with ``node_id``) per 11-bit message class that the DBC does not define."""
     known = {s.message_class for s in codec.messages.values()}
-    return [(c << 4) | node_id for c in range(0x80) if c not in known]
+    return [make_id(c, node_id) for c in range(MAX_MESSAGE_CLASS + 1) if c not in known]
 
 
 def random_payload(rng: random.Random, length: int = 8) -> bytes:

@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING, Any
 
 from bench.faults import payloads as pl
 from bench.faults.spec import Corrupt, Delay, Drop, Duplicate, Flood, Foreign, NonFinite, OutOfRange, Reorder
+from bench.protocol.e2e import COUNTER_MODULO
+from bench.protocol.layout import NODE_BITS, split_id
 
 if TYPE_CHECKING:
     from bench.faults.bus import FaultyBus
@@ -95,7 +97,7 @@ class FrameStage(Stage):
         self.prob = spec.probability
 
     def matches(self, fid: int) -> bool:
-        return self.classes is None or fid >> 4 == self.classes
+        return self.classes is None or fid >> NODE_BITS == self.classes
 
     def select(self) -> bool:
         if self.prob is not None:
@@ -205,18 +207,18 @@ class _CorruptStage(FrameStage):
             if not protected:
                 return [(fid, data)]
             prev = self.last_counter.get(fid)
-            cur = data[1] & 0x0F
+            cur = mspec.alive_counter(data)
             if self.select():
-                stale = (cur - 1) % 16 if prev is None else prev
+                stale = (cur - 1) % COUNTER_MODULO if prev is None else prev
                 new = pl.set_counter(mspec, data, stale)
                 self.record(now, fid, data, (new,), now, how, counter=cur, sent_counter=stale)
                 data = new
-            self.last_counter[fid] = data[1] & 0x0F
+            self.last_counter[fid] = mspec.alive_counter(data)
             return [(fid, data)]
         if how == "bad_crc":
             if not protected or not self.select():
                 return [(fid, data)]
-            new = bytes((data[0] ^ 0xFF,)) + data[1:]  # the sender's CRC is right: its complement is not
+            new = pl.complement_crc(mspec, data)  # the sender's CRC is right: its complement is not
         elif how == "bit_flip":
             if not data or not self.select():
                 return [(fid, data)]
@@ -251,7 +253,7 @@ class _ValueStage(FrameStage):
                 self.targets[ms.message_class] = (ms, t)
 
     def process(self, now: float, fid: int, data: bytes) -> list[Frame2]:
-        entry = self.targets.get(fid >> 4)
+        entry = self.targets.get(fid >> NODE_BITS)
         if entry is None or len(data) != entry[0].length or not self.select():
             return [(fid, data)]
         new = _bad(entry[0], data, entry[1], self.spec)
@@ -334,7 +336,7 @@ class _ForeignStage(GenStage):
         c = self.counters.get((name, x), 0)
         self.counters[(name, x)] = c + 1  # a frame count: 12-bit freshness streams need it whole
         codec = self.bus._codec
-        return pl.nominal_payload(codec, name, x, c if codec.spec(name).e2e_extended else c % 16)
+        return pl.nominal_payload(codec, name, x, c if codec.spec(name).e2e_extended else c % COUNTER_MODULO)
 
 
 class _InsertStage(GenStage):
@@ -358,15 +360,15 @@ class _InsertStage(GenStage):
         if last is not None and len(last) == ms.length:
             base = last
         else:
-            base = pl.nominal_payload(bus._codec, ms.name, fid & 0xF, 0)[1]
+            base = pl.nominal_payload(bus._codec, ms.name, split_id(fid)[1], 0)[1]
         if ms.protected:
             if last is not None and len(last) == ms.length:
-                counter = ((last[1] & 0x0F) + 1) % 16
-                bus._shift[fid] = (bus._shift.get(fid, 0) + 1) % 16
+                counter = (ms.alive_counter(last) + 1) % COUNTER_MODULO
+                bus._shift[fid] = (bus._shift.get(fid, 0) + 1) % COUNTER_MODULO
                 bus._update_slow()
             else:
                 counter = self.own_counter
-                self.own_counter = (counter + 1) % 16
+                self.own_counter = (counter + 1) % COUNTER_MODULO
             base = pl.set_counter(ms, base, counter)
         return fid, _bad(ms, base, self.targets, self.spec)
 

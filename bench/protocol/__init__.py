@@ -17,6 +17,7 @@ from bench.protocol.e2e import (
     profile2_crc,
     profile2_crc_reference,
 )
+from bench.protocol.layout import NODE_BITS, make_id, split_id, with_node
 from bench.protocol.frames import (
     DriverControlFrame,
     DriverTelemetryFrame,
@@ -62,5 +63,5 @@ __all__ = [
     "parse_driver_control", "parse_driver_telemetry", "parse_encoder_feedback", "parse_heartbeat",
     "parse_motor_command", "parse_param_ack", "parse_param_set", "parse_plant_truth",
     "parse_torque_setpoint", "plant_truth", "profile2_crc", "profile2_crc_reference",
-    "torque_setpoint",
+    "torque_setpoint", "NODE_BITS", "make_id", "split_id", "with_node",
 ]

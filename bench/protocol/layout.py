@@ -15,12 +15,15 @@ from typing import Any
 
 from bench.errors import ProtocolError
 
-__all__ = ["COUNTER_SIGNAL", "CRC_SIGNAL", "FLOAT32_MAX", "MAX_STD_ID", "NODE_BITS", "NODE_MASK", "BadValue",
-           "MessageSpec", "SignalSpec", "compile_message", "signal_spec", "split_id", "with_node"]
+__all__ = ["COUNTER_SIGNAL", "CRC_SIGNAL", "FLOAT32_MAX", "MAX_MESSAGE_CLASS", "MAX_STD_ID", "NODE_BITS", "NODE_MASK",
+           "BadValue", "MessageSpec", "SignalSpec", "compile_message", "make_id", "signal_spec", "split_id",
+           "with_node"]
 
 NODE_BITS = 4
 NODE_MASK = (1 << NODE_BITS) - 1
 MAX_STD_ID = 0x7FF
+#: the largest message class an 11-bit id can carry
+MAX_MESSAGE_CLASS = MAX_STD_ID >> NODE_BITS
 FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "AliveCounter"
@@ -28,6 +31,11 @@ COUNTER_SIGNAL = "AliveCounter"
 def split_id(arbitration_id: int) -> tuple[int, int]:
     """``(message class, node id)`` of an 11-bit arbitration id."""
     return arbitration_id >> NODE_BITS, arbitration_id & NODE_MASK
+
+
+def make_id(message_class: int, node_id: int) -> int:
+    """The arbitration id of message class ``message_class`` for node ``node_id``."""
+    return (message_class << NODE_BITS) | node_id
 
 
 def with_node(arbitration_id: int, node_id: int) -> int:
@@ -62,6 +70,10 @@ class SignalSpec:  # noqa: D101 - fields mirror cantools.Signal
         """One raw step in physical units."""
         return abs(self.scale)
 
+    def raw_bits(self, data: bytes) -> int:
+        """The signal's bit field in ``data`` as an unsigned int (no sign, no scaling, no checks)."""
+        return (int.from_bytes(data, "little") >> self.start) & ((1 << self.length) - 1)
+
 
 @dataclass(frozen=True)
 class MessageSpec:
@@ -87,6 +99,10 @@ class MessageSpec:
     def frame_id_for(self, node_id: int) -> int:
         """The arbitration id of this message sent by (or to) node ``node_id``."""
         return (self.message_class << NODE_BITS) | node_id
+
+    def alive_counter(self, data: bytes) -> int:
+        """The AliveCounter field of a protected frame's payload."""
+        return self.by_name[COUNTER_SIGNAL].raw_bits(data)
 
 
 def raw_limits(sig: Any, msg_name: str) -> tuple[int, int]:

@@ -34,17 +34,24 @@ setpoint in effect):
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
 import numpy as np
 
+from bench.protocol import Codec
 from bench.report.series import RunSeries
 
 _DB3 = 10 ** (-3 / 20)
 #: a chirp band counts as excited when its input has at least this share of the profile's energy there
 _MIN_BAND_ENERGY = 0.01
-_TAU_D_FRAME_NM = 32.767  # the TorqueSetpoint frame's TauD range (the bench clips to it)
+
+
+@functools.lru_cache(maxsize=1)
+def _tau_d_frame_nm() -> float:
+    """The magnitude the TorqueSetpoint frame's TauD carries (the bench clips setpoints to it), from the DBC."""
+    return Codec.load().symmetric_limit("TorqueSetpoint", "TauD")
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
@@ -181,7 +188,8 @@ def setpoint_metrics(series: RunSeries, signal: Any, period_ticks: int, dt_s: fl
         return {"setpoint_fidelity_max_nm": math.nan, "setpoints_missing": n_sp, "setpoints_missing_fraction": 1.0}
     ks = k[inside]
     t = (ks * period_ticks) * dt_s  # BenchFrames.setpoint_value: t = k * m * dt
-    expected = np.clip(np.asarray(signal.evaluate(t)[0], dtype=float), -_TAU_D_FRAME_NM, _TAU_D_FRAME_NM)
+    limit = _tau_d_frame_nm()
+    expected = np.clip(np.asarray(signal.evaluate(t)[0], dtype=float), -limit, limit)
     missing = int(n_sp - np.unique(ks).size)
     return {"setpoint_fidelity_max_nm": float(np.max(np.abs(v[inside] - expected))),
             "setpoints_missing": missing, "setpoints_missing_fraction": missing / n_sp}

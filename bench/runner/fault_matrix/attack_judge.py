@@ -42,7 +42,7 @@ def injected_frames(inj: Sequence[tuple[float, dict[str, Any]]], node: str) -> s
 
 
 def _heartbeats(codec: Codec, frames_: Sequence[tuple[float, int, bytes]], node: int) -> list[tuple[float, Any]]:
-    fid = (codec.spec("Heartbeat").message_class << 4) | node
+    fid = codec.frame_id("Heartbeat", node)
     return [(t, frames.parse_heartbeat(codec, d)) for t, f, d in frames_
             if f == fid and codec.check_e2e("Heartbeat", d, node, 0)]
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from bench.protocol import Codec
 from bench.runner.fault_matrix.scenario import SLACK_S, T_FAULT, setpoint_fault
 
 __all__ = ["ATTACK_ROWS", "REPLAY_AGES"]
@@ -22,6 +23,8 @@ __all__ = ["ATTACK_ROWS", "REPLAY_AGES"]
 REPLAY_AGES = [2, 3, 14, 15, 16, 17, 64, 250]
 
 
+#: the largest torque a MotorCommand frame carries (from the DBC)
+_TAU_M_MAX_NM = Codec.load().signal_range("MotorCommand", "TauM")[1]
 _OLD = -1  # the session before this one: the likeliest recording of an earlier run
 ATTACK_ROWS: tuple[dict[str, Any], ...] = (
     # rule 1 and 2: a stray genuine frame moves the sequence on; an ESTOP with an older Seq is still obeyed
@@ -66,5 +69,5 @@ ATTACK_ROWS: tuple[dict[str, Any], ...] = (
          faults=({"type": "out_of_range", "node": "driver", "message": "MotorCommand", "signals": ["TauM"],
                   "extreme": "max", "every_n": 50, "t_start_s": T_FAULT, "t_end_s": 0.55},
                  {"type": "set_signals", "node": "driver", "message": "MotorCommand", "every_n": 50,
-                  "values": {"TauM": 32.767, "Enabled": 0}, "t_start_s": 0.55, "t_end_s": 0.8})),
+                  "values": {"TauM": _TAU_M_MAX_NM, "Enabled": 0}, "t_start_s": 0.55, "t_end_s": 0.8})),
 )
