@@ -35,3 +35,17 @@ def test_every_command_in_the_readme_table_exists():
     for name in names:
         result = runner.invoke(app, [name, "--help"])
         assert result.exit_code == 0, (name, result.output)
+
+
+def test_layout_names_every_room():
+    """README "Layout" lists every package and top-level module of bench, the plant, the benchmarks and
+    every shipped profile (and the schema next to them)."""
+    text = (ROOT / "README.md").read_text()
+    layout = text.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    rooms = [f"bench/{p.name}" for p in sorted((ROOT / "bench").iterdir())
+             if (p.is_dir() and (p / "__init__.py").is_file()) or (p.suffix == ".py" and p.name != "__init__.py")]
+    rooms += ["plant_emulator", "benchmarks/", "profiles/", "profile.schema.json"]
+    rooms += [p.stem for p in sorted((ROOT / "profiles").glob("*.yaml"))]
+    missing = [r for r in rooms if r not in layout and r.rsplit("/", 1)[-1] not in layout]
+    assert missing == []
+    assert len(rooms) > 25
