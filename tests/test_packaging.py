@@ -61,6 +61,8 @@ def test_the_wheel_carries_the_dbc_and_every_shipped_profile(installed):
     assert "bench/_data/dbc/sea_bench.dbc" in names
     shipped = {p.name for p in (REPO / "profiles").glob("*.yaml")}
     assert shipped and {f"bench/_data/profiles/{n}" for n in shipped} <= names
+    # every profile's first line names ./profile.schema.json: the editor schema travels with them
+    assert "bench/_data/profiles/profile.schema.json" in names
 
 
 def test_installed_bench_runs_from_an_empty_directory(installed, tmp_path):
@@ -74,6 +76,9 @@ def test_installed_bench_runs_from_an_empty_directory(installed, tmp_path):
     sim = _run(site, tmp_path, "sim", "step", "-o", "step.mcap")
     assert sim.returncode == 0, sim.stderr
     assert (tmp_path / "step.mcap").stat().st_size > 0
+    schema = _run(site, tmp_path, "schema")
+    assert schema.returncode == 0, schema.stderr
+    assert json.loads(schema.stdout) == json.loads((REPO / "profiles" / "profile.schema.json").read_text())
 
 
 def test_a_users_own_profile_wins_by_name(installed, tmp_path):
