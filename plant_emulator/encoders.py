@@ -23,7 +23,7 @@ import numpy as np
 
 from plant_emulator.errors import ModelError
 
-__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "noise_block", "noise_blocks"]
+__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "EncoderPair", "noise_block", "noise_blocks"]
 
 CPR_MIN: int = 2**8
 CPR_MAX: int = 2**18
@@ -159,3 +159,24 @@ class Encoder:
                 raise ModelError(f"tick: {tick} outside the noise block of {noise.shape[1]} ticks")
             v = v + noise[:, tick]
         return np.floor(v + 0.5).astype(np.int64) % self.counts_per_rev
+
+
+class EncoderPair:
+    """Motor-side and joint-side encoders of one SEA."""
+
+    def __init__(self, motor: Encoder, joint: Encoder) -> None:
+        if not isinstance(motor, Encoder):
+            raise ModelError(f"motor: must be an Encoder, got {type(motor).__name__}")
+        if not isinstance(joint, Encoder):
+            raise ModelError(f"joint: must be an Encoder, got {type(joint).__name__}")
+        self.motor = motor
+        self.joint = joint
+
+    def prepare(self, n_ticks: int) -> None:
+        """Draw both noise blocks up front."""
+        self.motor.prepare(n_ticks)
+        self.joint.prepare(n_ticks)
+
+    def counts(self, motor_angle_rad: float, joint_angle_rad: float, tick: int) -> tuple[int, int]:
+        """``(motor_counts, joint_counts)`` at ``tick``."""
+        return self.motor.counts(motor_angle_rad, tick), self.joint.counts(joint_angle_rad, tick)

@@ -46,6 +46,7 @@ __all__ = [
     "n_states",
     "model_for",
     "equilibrium_state",
+    "link_gravity_torque_max_nm",
 ]
 
 #: Velocity scale v_s (rad/s) of the smooth Coulomb friction ``coulomb * tanh(q_dot / v_s)``.
@@ -309,6 +310,11 @@ def model_for(p: PlantParams) -> Model:
     if isinstance(p, WeightedLinkParams):
         return weighted_link
     raise ModelError(f"p: unsupported parameter type {type(p).__name__}")
+
+
+def link_gravity_torque_max_nm(p: WeightedLinkParams) -> Real:
+    """m g l (N m): the largest static torque gravity can balance."""
+    return p.gravity_torque_max_nm
 
 
 def equilibrium_state(p: PlantParams, tau_s_nm: Real) -> Any:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from plant_emulator.encoders import Encoder, noise_block, noise_blocks
+from plant_emulator.encoders import Encoder, EncoderPair, noise_block, noise_blocks
 from plant_emulator.errors import ModelError
 
 CPR = 2**12
@@ -81,6 +81,16 @@ def test_counts_batch_equals_scalar() -> None:
     assert list(template.counts_batch(np.array([-LSB, 2 * math.pi]), 0)) == [16, 17]
     with pytest.raises(ModelError, match="^tick: "):
         template.counts_batch(np.zeros(4), 200, noise)
+
+
+def test_encoder_pair() -> None:
+    pair = EncoderPair(Encoder(counts_per_rev=CPR), Encoder(counts_per_rev=2**18, noise_counts=1.0, seed=5))
+    pair.prepare(100)
+    m, j = pair.counts(10 * LSB, 0.5, 42)
+    assert m == 10
+    assert j == math.floor(0.5 * 2**18 / (2 * math.pi) + noise_block(5, 100, 1.0)[42] + 0.5)
+    with pytest.raises(ModelError, match="^joint: "):
+        EncoderPair(Encoder(), "x")  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(
