@@ -23,7 +23,7 @@ import numpy as np
 
 from plant_emulator.errors import ModelError
 
-__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "EncoderPair", "noise_block", "noise_blocks", "counts_to_angle"]
+__all__ = ["CPR_MIN", "CPR_MAX", "Encoder", "EncoderPair", "noise_block", "noise_blocks"]
 
 CPR_MIN: int = 2**8
 CPR_MAX: int = 2**18
@@ -80,14 +80,6 @@ def noise_blocks(seeds: Sequence[int], n_ticks: int, noise_counts: Union[float, 
     if len(sig) != len(seeds):
         raise ModelError(f"noise_counts: needs one value per seed ({len(seeds)}), got {len(sig)}")
     return np.stack([noise_block(s, n_ticks, g) for s, g in zip(seeds, sig)]) if seeds else np.zeros((0, n_ticks))
-
-
-def counts_to_angle(counts: Union[int, np.ndarray], counts_per_rev: int) -> Union[float, np.ndarray]:
-    """Angle (rad) in ``[0, 2 pi)`` of a count value (inverse of quantization, without wrap resolution)."""
-    cpr = _check_cpr(counts_per_rev)
-    if isinstance(counts, np.ndarray):
-        return counts.astype(float) * (_TWO_PI / cpr)
-    return float(counts) * (_TWO_PI / cpr)
 
 
 class Encoder:

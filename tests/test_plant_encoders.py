@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from plant_emulator.encoders import Encoder, EncoderPair, counts_to_angle, noise_block, noise_blocks
+from plant_emulator.encoders import Encoder, EncoderPair, noise_block, noise_blocks
 from plant_emulator.errors import ModelError
 
 CPR = 2**12
@@ -21,7 +21,6 @@ def test_quantization_rounds_to_nearest_count() -> None:
     assert e.counts(100.49 * LSB, 0) == 100
     assert e.counts(100.51 * LSB, 0) == 101
     assert isinstance(e.counts(1.0, 0), int)
-    assert counts_to_angle(100, CPR) == pytest.approx(100 * LSB)
 
 
 def test_wrap_into_range() -> None:
