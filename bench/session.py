@@ -5,44 +5,29 @@ The offline simulator and ``bench run`` both take their frames from here, so the
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from bench.driver.core import PARAMS
+from bench.driver.params import SENT, profile_values
 from bench.profiles import Profile
 from bench.protocol import Codec, FrameCounter, frames
 
-#: ParamSet order used to configure a driver from a profile (each answered by a ParamAck).
-PARAM_ORDER = ("EPS_INV", "TAU_MAX", "MODEL_J", "MODEL_B", "MODEL_K", "FEEDFORWARD", "RATE_CUTOFF",
-               "COUNTS_PER_REV", "SETPOINT_TIMEOUT", "ENCODER_TIMEOUT", "TELEMETRY_DECIMATION",
-               "Q11", "Q22", "Q12",  # Q12 last: every intermediate Q stays positive definite
-               "LOCKSTEP_PERIOD")
+#: ParamSet order used to configure a driver from a profile (each answered by a ParamAck): the table's
+PARAM_ORDER = SENT
 
 
 def driver_params(profile: Profile, *, encoder_timeout_s: float | None = None,
                   setpoint_timeout_s: float | None = None, lockstep: bool = True) -> dict[str, float]:
-    """The driver parameters a profile asks for, by ParamSet name (SI values)."""
-    c = profile.controller
-    cutoff = c.rate_cutoff_hz if math.isfinite(c.rate_cutoff_hz) else 3.0e38
-    q = c.Q if c.Q is not None else ((1.0, 0.0), (0.0, 1.0))
-    return {
-        "EPS_INV": c.eps_inv,
-        "TAU_MAX": c.tau_max if math.isfinite(c.tau_max) else PARAMS["TAU_MAX"][2],
-        "MODEL_J": c.model.J_kgm2,
-        "MODEL_B": c.model.b_nms,
-        "MODEL_K": c.model.k_nm_per_rad,
-        "FEEDFORWARD": 1.0 if c.feedforward else 0.0,
-        "RATE_CUTOFF": cutoff,
-        "COUNTS_PER_REV": float(profile.rig.encoders.counts_per_rev),
-        "SETPOINT_TIMEOUT": profile.timeouts.setpoint_s if setpoint_timeout_s is None else setpoint_timeout_s,
-        "ENCODER_TIMEOUT": profile.timeouts.encoder_s if encoder_timeout_s is None else encoder_timeout_s,
-        "TELEMETRY_DECIMATION": float(profile.telemetry_decimation),
-        "Q11": float(q[0][0]),
-        "Q12": float(q[0][1]),
-        "Q22": float(q[1][1]),
-        # offline and lockstep: tick n waits for setpoint n // m (deterministic); realtime: never waits
-        "LOCKSTEP_PERIOD": float(profile.setpoint_decimation if lockstep else 0),
-    }
+    """The driver parameters a profile asks for, by ParamSet name (SI values; the one table,
+    :mod:`bench.driver.params`, says where each comes from). Offline and lockstep: tick n waits for
+    setpoint n // m (deterministic); realtime (``lockstep=False``): never waits."""
+    over: dict[str, float] = {}
+    if encoder_timeout_s is not None:
+        over["ENCODER_TIMEOUT"] = encoder_timeout_s
+    if setpoint_timeout_s is not None:
+        over["SETPOINT_TIMEOUT"] = setpoint_timeout_s
+    if not lockstep:
+        over["LOCKSTEP_PERIOD"] = 0.0
+    return profile_values(profile, over)
 
 
 @dataclass

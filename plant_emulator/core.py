@@ -17,6 +17,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from bench.protocol import AliveCounter, Codec, Verdict, frames
 from plant_emulator.disturbances import DisturbanceSet
 from plant_emulator.encoders import Encoder
@@ -28,6 +30,7 @@ from plant_emulator.models import (
     joint_state,
     model_for,
     motor_angle,
+    rig_params,
     spring_torque,
 )
 
@@ -60,16 +63,8 @@ class PlantConfig:
     def from_profile(cls, profile: Any, driver_node_id: int = 1) -> PlantConfig:
         """Resolve the plant's configuration from a validated :class:`bench.profiles.Profile`."""
         r = profile.rig
-        if r.kind == "locked":
-            params: LockedParams | WeightedLinkParams = LockedParams(r.J_kgm2, r.b_nms, r.k_nm_per_rad)
-        else:
-            params = WeightedLinkParams(
-                J_kgm2=r.J_kgm2, b_nms=r.b_nms, k_nm_per_rad=r.k_nm_per_rad, link_mass_kg=r.link_mass_kg,
-                link_length_m=r.link_length_m, link_inertia_kgm2=r.link_inertia_kgm2,
-                joint_damping_nms=r.joint_damping_nms, joint_coulomb_nm=r.joint_coulomb_nm,
-                gravity_mps2=r.gravity_mps2)
         e = r.encoders
-        return cls(params=params, dt_s=profile.controller.dt_s, substeps=r.substeps,
+        return cls(params=rig_params(r), dt_s=profile.controller.dt_s, substeps=r.substeps,
                    counts_per_rev=e.counts_per_rev, motor_noise_counts=e.motor_noise_counts,
                    joint_noise_counts=e.joint_noise_counts, seed=e.seed,
                    disturbance_specs=tuple(profile.disturbances), duration_s=profile.duration_s,
@@ -119,6 +114,8 @@ class PlantCore:
         self._rx_cmd = codec.e2e_receiver("MotorCommand", node_id=c.driver_node_id)
         self._timed_out = False
         self.last_command_seq: int | None = None
+        self._truth_limit = codec.symmetric_limit("PlantTruth", "TauSTrue")
+        self._rate_limit = codec.symmetric_limit("PlantTruth", "JointRate")
 
     # ---------------------------------------------------------------- outputs
     def emit(self) -> Out:
@@ -131,9 +128,9 @@ class PlantCore:
             self.joint_encoder.counts(q, n), self._enc_counter.next(), node_id=c.driver_node_id)]
         if n % c.truth_decimation == 0:
             tau_ext = self.disturbance.torque(self.t_s, q, q_dot) if self.disturbance is not None else 0.0
-            out.append(frames.plant_truth(
-                self.codec, _clip(spring_torque(self.x, c.params), 32.767), q,
-                _clip(q_dot, 32.767), _clip(tau_ext, 32.767), node_id=c.driver_node_id))
+            tau_s, tau_ext = truth_torques(self.x, c.params, tau_ext, self._truth_limit)
+            out.append(frames.plant_truth(self.codec, tau_s, q, _clip(q_dot, self._rate_limit), tau_ext,
+                                          node_id=c.driver_node_id))
         return out
 
     def heartbeat(self, now_s: float) -> Out:
@@ -209,8 +206,8 @@ class PlantCore:
         if h <= 0.0:
             return
         tau = self._effective_tau(self.t_s)
-        substeps = max(1, int(math.ceil(self.cfg.substeps * h / self.cfg.dt_s - 1e-9)))
-        self.x = rk4_step(self.f, self.t_s, self.x, tau, self.cfg.params, h, substeps, self.disturbance)
+        c = self.cfg
+        self.x = integrate(self.f, self.t_s, self.x, tau, c.params, h, c.dt_s, c.substeps, self.disturbance)
         self.t_s = t_s
 
     def advance(self) -> None:
@@ -219,5 +216,22 @@ class PlantCore:
         self.tick += 1
 
 
-def _clip(v: float, lim: float) -> float:
+def integrate(f: Any, t_s: float, x: Any, tau_m: Any, params: Any, h_s: float, dt_s: float, substeps: int,
+              disturbance: Any) -> Any:
+    """The rig's state ``h_s`` seconds after ``t_s`` with the motor torque ``tau_m`` held (zero-order
+    hold), RK4 with ``substeps`` per control period ``dt_s`` (at least one): one run (a state tuple)
+    or a batch (an ``(n_states, n_runs)`` array, ``tau_m`` and the parameters per run)."""
+    n = max(1, int(math.ceil(substeps * h_s / dt_s - 1e-9)))
+    return rk4_step(f, t_s, x, tau_m, params, h_s, n, disturbance)
+
+
+def truth_torques(x: Any, params: Any, tau_ext: Any, limit_nm: float) -> tuple[Any, Any]:
+    """The spring torque and the external torque as a PlantTruth frame carries them (clipped to the
+    frame's range ``limit_nm``), of one run's state or of a batch's."""
+    return _clip(spring_torque(x, params), limit_nm), _clip(tau_ext, limit_nm)
+
+
+def _clip(v: Any, lim: float) -> Any:
+    if isinstance(v, np.ndarray):
+        return np.minimum(np.maximum(v, -lim), lim)
     return lim if v > lim else (-lim if v < -lim else v)

@@ -188,3 +188,42 @@ class EncoderPair:
     def counts(self, motor_angle_rad: float, joint_angle_rad: float, tick: int) -> tuple[int, int]:
         """``(motor_counts, joint_counts)`` at ``tick``."""
         return self.motor.counts(motor_angle_rad, tick), self.joint.counts(joint_angle_rad, tick)
+
+
+class EncoderBatch:
+    """One encoder per run of a batch, each with its own seed and noise (vectorised :meth:`Encoder.counts`).
+
+    Run i reads exactly what ``Encoder(counts_per_rev, noise_counts[i], seeds[i])`` reads at every
+    tick: its noise is the same seeded stream, drawn in blocks of ``block_ticks`` ticks as the ticks
+    come (numpy's generators give a stream in pieces equal to the stream at once), so the memory does
+    not grow with the run's length.
+
+    Args:
+        counts_per_rev: resolution shared by the runs.
+        noise_counts: per-run noise standard deviation (counts), shape ``(n_runs,)``.
+        seeds: per-run seeds (as :class:`Encoder`'s ``seed``).
+        n_ticks: ticks of the run (the last block is cut there).
+        block_ticks: noise drawn per block.
+    """
+
+    def __init__(self, counts_per_rev: int, noise_counts: Sequence[float], seeds: Sequence[int], n_ticks: int,
+                 block_ticks: int = 2048) -> None:
+        self._enc = Encoder(counts_per_rev)
+        self.sigma = np.array([_check_noise(s) for s in noise_counts], dtype=float)
+        if len(seeds) != self.sigma.size:
+            raise ModelError(f"seeds: needs one per run ({self.sigma.size}), got {len(seeds)}")
+        self._rngs = [np.random.default_rng(_check_seed(sd)) if g else None for sd, g in zip(seeds, self.sigma)]
+        self._n_ticks = _check_ticks(n_ticks)
+        self._block = int(block_ticks)
+        self._noise = np.zeros((self.sigma.size, self._block)) if self.sigma.any() else None
+
+    def counts(self, angles_rad: np.ndarray, tick: int) -> np.ndarray:
+        """int64 counts of every run at ``tick`` (ticks must come in order, each once)."""
+        b = tick % self._block
+        nb = self._noise
+        if nb is not None and b == 0:
+            n = min(self._block, self._n_ticks - tick)
+            for r, rng in enumerate(self._rngs):
+                if rng is not None:
+                    nb[r, :n] = rng.standard_normal(n) * self.sigma[r]
+        return self._enc.counts_batch(angles_rad, b, nb)

@@ -48,7 +48,8 @@ __all__ = [
     "n_states",
     "model_for",
     "equilibrium_state",
-    "link_gravity_torque_max_nm",
+    "LINK_FIELDS",
+    "rig_params",
 ]
 
 #: Velocity scale v_s (rad/s) of the smooth Coulomb friction ``coulomb * tanh(q_dot / v_s)``.
@@ -125,9 +126,9 @@ class WeightedLinkParams:
     Fields may be floats or arrays of shape ``(n_runs,)`` for batches.
     """
 
-    J_kgm2: float = 0.025
-    b_nms: float = 1.0
-    k_nm_per_rad: float = 300.0
+    J_kgm2: float = LockedParams.J_kgm2
+    b_nms: float = LockedParams.b_nms
+    k_nm_per_rad: float = LockedParams.k_nm_per_rad
     link_mass_kg: float = 4.536
     link_length_m: float = 0.3048
     link_inertia_kgm2: float = 0.0
@@ -328,9 +329,38 @@ def model_for(p: PlantParams) -> Model:
     raise ModelError(f"p: unsupported parameter type {type(p).__name__}")
 
 
-def link_gravity_torque_max_nm(p: WeightedLinkParams) -> Real:
-    """m g l (N m): the largest static torque gravity can balance."""
-    return p.gravity_torque_max_nm
+#: the weighted link's own parameters (beyond J, b, k): also the rig fields of a profile
+LINK_FIELDS: tuple[str, ...] = ("link_mass_kg", "link_length_m", "link_inertia_kgm2", "joint_damping_nms",
+                                "joint_coulomb_nm", "gravity_mps2")
+
+
+def rig_params(rigs: Any) -> PlantParams:
+    """The model parameters of a rig, or of several rigs of one kind at once (a batch).
+
+    Args:
+        rigs: an object with the profile's ``rig`` fields (``kind`` "locked" or "weighted_link",
+            ``J_kgm2``, ``b_nms``, ``k_nm_per_rad`` and, for the weighted link, :data:`LINK_FIELDS`), or a
+            sequence of them of the same kind: a field that differs between them becomes a ``(n,)``
+            array, one that is equal stays a float (the scalar fast paths).
+
+    Raises:
+        ModelError: an unknown kind, mixed kinds or an invalid value.
+    """
+    many = isinstance(rigs, (list, tuple))
+    seq = list(rigs) if many else [rigs]
+    kinds = {r.kind for r in seq}
+    if len(kinds) != 1 or not kinds <= {"locked", "weighted_link"}:
+        raise ModelError(f"rig kind: expected one of locked, weighted_link for every rig, got {sorted(kinds)}")
+    names = ("J_kgm2", "b_nms", "k_nm_per_rad") + (LINK_FIELDS if seq[0].kind == "weighted_link" else ())
+
+    def col(name: str) -> Any:
+        if not many:
+            return getattr(seq[0], name)
+        v = np.array([float(getattr(r, name)) for r in seq])
+        return float(v[0]) if np.all(v == v[0]) else v
+
+    kw = {n: col(n) for n in names}
+    return WeightedLinkParams(**kw) if seq[0].kind == "weighted_link" else LockedParams(**kw)
 
 
 def equilibrium_state(p: PlantParams, tau_s_nm: Real) -> Any:

@@ -245,7 +245,7 @@ def test_param_accepted_while_disabled_and_echoed(name, value):
     ack = b.param(0.0, name, value)
     assert (ack.result, ack.param_name) == ("OK", name)
     assert ack.value == pytest.approx(value, rel=1e-6)
-    field, *_ = PARAMS[name]
+    field = PARAMS[name].field
     assert float(getattr(b.d.cfg, field)) == pytest.approx(value, rel=1e-6)
 
 
@@ -272,7 +272,7 @@ def test_param_out_of_range(name, value):
     ack = b.param(0.0, name, value)
     assert ack.result == "OUT_OF_RANGE"
     assert b.d.cfg == before
-    assert ack.value == pytest.approx(float(getattr(before, PARAMS[name][0])))
+    assert ack.value == pytest.approx(float(getattr(before, PARAMS[name].field)))
 
 
 def forged_param(name: str, value: float, counter: int, session: int) -> tuple[int, bytes]:

@@ -74,6 +74,55 @@ def test_the_codec_check_fails_on_a_stale_file(tmp_path, monkeypatch):
     assert gen.main() == 1
 
 
+# ------------------------------------------------------------------ parameter ranges: the one table
+_C_KINDS = {0: "float", 1: "bool", 2: "int", 3: "pow2"}
+
+
+def c_param_ranges(lib) -> dict[int, tuple[float, float, str]]:
+    """ParamId -> (lo, hi, kind) as the compiled C driver checks them (every id it knows)."""
+    import ctypes
+
+    lib.sea_param_range.argtypes = [ctypes.c_uint, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
+                                    ctypes.POINTER(ctypes.c_int)]
+    out = {}
+    for pid in range(256):
+        lo, hi, kind = ctypes.c_double(), ctypes.c_double(), ctypes.c_int()
+        if lib.sea_param_range(pid, ctypes.byref(lo), ctypes.byref(hi), ctypes.byref(kind)) == 0:
+            out[pid] = (lo.value, hi.value, _C_KINDS.get(kind.value, "?"))
+    return out
+
+
+def table_ranges() -> dict[int, tuple[float, float, str]]:
+    from bench.driver.params import PARAMS, wire_ids
+
+    return {pid: (PARAMS[name].lo, PARAMS[name].hi, PARAMS[name].kind) for name, pid in wire_ids(CODEC).items()}
+
+
+def test_c_driver_ranges_equal_the_one_parameter_table():
+    """firmware/src/sea_driver.c keeps its own copy of the ranges: it must be bench/driver/params.py's, id by id."""
+    assert c_param_ranges(fw.load_lib()) == table_ranges()
+
+
+def test_the_range_check_sees_one_differing_bound(tmp_path, monkeypatch):
+    """A C table that differs in one bound (a broken build) or a Python table that differs is caught."""
+    import ctypes
+
+    from bench.driver import params
+
+    src = (fw.FIRMWARE / "src/sea_driver.c").read_text()
+    assert "{1.0, 1e5, K_FLOAT},             /* EPS_INV */" in src
+    broken = tmp_path / "sea_driver.c"
+    broken.write_text(src.replace("{1.0, 1e5, K_FLOAT},             /* EPS_INV */", "{1.0, 1e6, K_FLOAT}, /* EPS_INV */"))
+    lib = tmp_path / "libbroken.so"
+    subprocess.run([fw.compiler(), "-std=c99", "-O2", "-fPIC", "-shared", "-Iinclude", "-Igen", "-o", str(lib),
+                    "src/sea_clf.c", "src/sea_e2e.c", str(broken), "gen/sea_bench.c", "test/shim.c", "-lm"],
+                   cwd=fw.FIRMWARE, check=True, capture_output=True)
+    assert c_param_ranges(ctypes.CDLL(str(lib))) != table_ranges()
+    row = params.PARAMS["TAU_MAX"]
+    monkeypatch.setitem(params.PARAMS, "TAU_MAX", params.DriverParam(**{**row.__dict__, "hi": 31.0}))
+    assert c_param_ranges(fw.load_lib()) != table_ranges()
+
+
 # ------------------------------------------------------------------ controller: C (float32) == Python (float64)
 def _bound(qp: ResClfQp, th, thd, tau_d, dot, ddot) -> tuple[float, float]:
     """Float32 rounding bound of tau_qp: 64 eps32 (sum of |terms of psi0| / |psi1| + |tau_qp|), and of psi0."""

@@ -257,7 +257,7 @@ def test_driver_on_random_frames_never_raises_nor_exceeds_tau_max(tau_max, extra
             r.param(*ev[1])
         else:
             r.poll()
-    r.now += 2 * PARAMS["SETPOINT_TIMEOUT"][2]
+    r.now += 2 * PARAMS["SETPOINT_TIMEOUT"].hi
     r.poll()  # silence beyond any allowed timeout: the watchdog must have stopped the torque
     assert r.d.state != ENABLED
     r.encoder(0, 0)

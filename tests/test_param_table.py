@@ -70,7 +70,7 @@ def test_whatever_validates_the_driver_takes(eps, tau, j, b, k, cutoff, to):
     try:
         prof = load_profile("step", sets)
     except ConfigError as exc:
-        assert "outside the driver's range" in str(exc) or "must be" in str(exc), exc
+        assert any(w in str(exc) for w in ("outside the driver's range", "must be", "driver refuses")), exc
         return  # refused by the profile, naming why: the driver is never asked
     acks = _driver_acks(prof)
     assert set(acks.values()) == {"OK"}, acks
@@ -90,3 +90,40 @@ def test_the_range_edges_themselves_validate_and_are_taken():
     assert check_param("MODEL_B", struct.unpack("<f", struct.pack("<f", 1e-6))[0]) is None
     with pytest.raises(ConfigError, match="controller.model.b_nms"):
         load_profile("step", ["controller.model.b_nms=0.000001"])
+
+
+def test_a_timeout_the_driver_refuses_at_a_high_rate_is_refused_by_the_profile():
+    """Before the one table, a 20 kHz profile with a 50 us encoder timeout validated (the schema only
+    asked for one control period) and the driver then refused ENCODER_TIMEOUT (its floor is 1e-4 s)."""
+    sets = ["controller.rate_hz=20000", "setpoint.rate_hz=20000", "timeouts.encoder_s=0.00005"]
+    with pytest.raises(ConfigError, match=r"timeouts\.encoder_s.*outside the driver's range.*ENCODER_TIMEOUT"):
+        load_profile("step", sets)
+    prof = load_profile("step", sets[:2] + ["timeouts.encoder_s=0.00011"])  # (1e-4 itself is below it as a float32)
+    assert set(_driver_acks(prof).values()) == {"OK"}
+
+
+def test_the_table_and_the_dbc_value_table_name_the_same_parameters(monkeypatch):
+    from bench.driver import params
+
+    ids = params.wire_ids(CODEC)
+    assert sorted(ids) == sorted(params.PARAMS) and len(set(ids.values())) == len(ids)
+    assert set(params.SENT) <= set(params.PARAMS)
+    # a DBC with one more (or one fewer) ParamId than the table is refused, naming the difference
+    extra = {**CODEC.choices("ParamSet", "ParamId"), 250: "NEW_GAIN"}
+    monkeypatch.setattr(CODEC, "choices", lambda msg, sig: extra)
+    with pytest.raises(ConfigError, match="NEW_GAIN"):
+        params.wire_ids(CODEC)
+
+
+def test_what_the_bench_sends_is_read_from_the_profile_paths_of_the_table():
+    """The ParamSet stream, the schema and the batch read one function: a profile field moves the value."""
+    from bench.driver.params import delivered, profile_values
+    from bench.session import driver_params
+
+    p = load_profile("step", ["controller.eps_inv=777", "controller.Q=[[2,0.5],[0.5,3]]", "timeouts.encoder_s=0.001",
+                              "controller.rate_cutoff_hz=.inf", "controller.tau_max=.inf"])
+    v = profile_values(p)
+    assert (v["EPS_INV"], v["Q11"], v["Q12"], v["Q22"], v["ENCODER_TIMEOUT"]) == (777.0, 2.0, 0.5, 3.0, 0.001)
+    assert v["RATE_CUTOFF"] == 3.0e38 and v["TAU_MAX"] == 32.0 and v["LOCKSTEP_PERIOD"] == p.setpoint_decimation
+    assert driver_params(p, lockstep=False)["LOCKSTEP_PERIOD"] == 0.0
+    assert delivered(p)["ENCODER_TIMEOUT"] == pytest.approx(0.001, rel=1e-7) and delivered(p)["FEEDFORWARD"] is False

@@ -244,9 +244,9 @@ def test_profiles_cannot_ask_for_what_the_driver_refuses(setting, field):
 
 def test_every_max_timeout_param_is_bounded():
     for name in ("SETPOINT_TIMEOUT", "ENCODER_TIMEOUT"):
-        assert PARAMS[name][2] <= 2.0
-    assert PARAMS["E2E_MAX_DELTA"][2] <= 3
-    assert not math.isinf(PARAMS["SETPOINT_TIMEOUT"][2])
+        assert PARAMS[name].hi <= 2.0
+    assert PARAMS["E2E_MAX_DELTA"].hi <= 3
+    assert not math.isinf(PARAMS["SETPOINT_TIMEOUT"].hi)
 
 
 # ------------------------------------------------------------------ 10. a new bench takes over

@@ -51,7 +51,7 @@ import numpy as np
 
 from bench.errors import ConfigError
 
-__all__ = ["RateEstimator", "theta_delta_from_counts"]
+__all__ = ["RateEstimator", "count_difference", "deflection_of_difference", "theta_delta_from_counts"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -77,16 +77,30 @@ def theta_delta_from_counts(motor_counts: Any, joint_counts: Any, counts_per_rev
         raise ConfigError(f"counts_per_rev must be a positive int, got {counts_per_rev!r}",
                           field="counts_per_rev")
     cpr = int(counts_per_rev)
-    half = cpr // 2
-    scale = _TWO_PI / cpr
+    return deflection_of_difference(count_difference(motor_counts, joint_counts, cpr), cpr)
+
+
+def _alpha(fc: float, dt: float) -> float:
+    return 1.0 if fc == math.inf else -math.expm1(-_TWO_PI * fc * dt)
+
+
+def count_difference(motor_counts: Any, joint_counts: Any, counts_per_rev: int) -> Any:
+    """``motor_counts - joint_counts`` wrapped into ``[-cpr/2, cpr/2)`` (ints or int64 arrays, exact)."""
+    half = counts_per_rev // 2
     if isinstance(motor_counts, (int, np.integer)) and isinstance(joint_counts, (int, np.integer)):
-        d = (int(motor_counts) - int(joint_counts) + half) % cpr - half
-        return d * scale
+        return (int(motor_counts) - int(joint_counts) + half) % counts_per_rev - half
     # int64 avoids unsigned wrap-around and overflow of narrow dtypes in the subtraction
     m = np.asarray(motor_counts).astype(np.int64)
     j = np.asarray(joint_counts).astype(np.int64)
-    d = (m - j + half) % cpr - half
-    return d.astype(np.float64) * scale
+    return (m - j + half) % counts_per_rev - half
+
+
+def deflection_of_difference(d: Any, counts_per_rev: int) -> Any:
+    """The spring deflection (rad) of a wrapped count difference (:func:`count_difference`)."""
+    scale = _TWO_PI / counts_per_rev
+    if isinstance(d, np.ndarray):
+        return d.astype(np.float64) * scale
+    return d * scale
 
 
 class RateEstimator:
@@ -94,7 +108,8 @@ class RateEstimator:
 
     Args:
         dt_s: sample period (s), finite > 0.
-        cutoff_hz: low-pass cutoff (Hz), > 0; ``math.inf`` gives the plain backward difference.
+        cutoff_hz: low-pass cutoff (Hz), > 0; ``math.inf`` gives the plain backward difference. A 1-D
+            array gives one filter per element of the samples (a batch of runs, each its own cutoff).
 
     ``update`` accepts a float or a numpy array (a batch of runs: the same arithmetic elementwise;
     keep the shape fixed between ``reset`` calls). See the module doc for delay and noise figures.
@@ -105,21 +120,27 @@ class RateEstimator:
 
     __slots__ = ("dt_s", "cutoff_hz", "alpha", "_inv_dt", "_plain", "_prev", "_rate")
 
-    def __init__(self, dt_s: float, cutoff_hz: float = 1000.0) -> None:
+    def __init__(self, dt_s: float, cutoff_hz: Any = 1000.0) -> None:
         try:
             dt = float(dt_s)
-            fc = float(cutoff_hz)
+            fc = np.array(cutoff_hz, dtype=float) if isinstance(cutoff_hz, np.ndarray) else float(cutoff_hz)
         except (TypeError, ValueError):
             raise ConfigError("dt_s and cutoff_hz must be numbers", field="dt_s") from None
         if not (math.isfinite(dt) and dt > 0.0):
             raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}", field="dt_s")
-        if not fc > 0.0:
-            raise ConfigError(f"cutoff_hz must be > 0 (inf allowed), got {cutoff_hz!r}",
+        if not np.all(np.asarray(fc) > 0.0) or np.ndim(fc) > 1:
+            raise ConfigError(f"cutoff_hz must be > 0 (inf allowed; a float or a 1-D array), got {cutoff_hz!r}",
                               field="cutoff_hz")
         self.dt_s = dt
         self.cutoff_hz = fc
-        self._plain = fc == math.inf
-        self.alpha = 1.0 if self._plain else -math.expm1(-_TWO_PI * fc * dt)
+        if isinstance(fc, np.ndarray):  # one filter per run: each alpha exactly as the scalar filter's
+            self._plain = fc == math.inf
+            self.alpha = np.array([_alpha(float(f), dt) for f in fc])
+            if not self._plain.any():
+                self._plain = False
+        else:
+            self._plain = fc == math.inf
+            self.alpha = _alpha(fc, dt)
         self._inv_dt = 1.0 / dt
         self._prev: Any = None
         self._rate: Any = 0.0
@@ -175,10 +196,13 @@ class RateEstimator:
             d = (theta - prev) * (self._inv_dt / steps)
             a = 1.0 - (1.0 - self.alpha) ** steps
         self._prev = theta
-        if self._plain:
+        plain = self._plain
+        if plain is True:
             rate = d
         else:
             r = self._rate
             rate = r + a * (d - r)
+            if plain is not False:  # per-run cutoffs, some of them infinite
+                rate = np.where(plain, d, rate)
         self._rate = rate
         return rate.copy() if isinstance(rate, np.ndarray) else rate

@@ -37,14 +37,21 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
+from bench.control import theta_delta_from_counts
+from bench.driver.law import TorqueLaw
+from bench.driver.params import MAX_E2E_DELTA, MAX_TIMEOUT_S, PARAMS, check_param, param_value, with_param
 from bench.errors import ConfigError, ProtocolError
 from bench.protocol import AliveCounter, Codec, FrameCounter, Verdict, frames
+from plant_emulator.models import LockedParams
+
+__all__ = ["DISABLED", "ENABLED", "FAULT", "FRESH_SLACK_S", "MAX_E2E_DELTA", "MAX_TIMEOUT_S", "PARAMS",
+           "DriverConfig", "DriverCore", "check_param", "param_value", "with_param"]
 
 Out = list[tuple[int, bytes]]
 
 DISABLED, ENABLED, FAULT = "DISABLED", "ENABLED", "FAULT"
-_FLOAT32_MAX = 3.4028234e38
+#: the nominal rig (the plant's own defaults): what a driver's model is before any ParamSet
+_NOMINAL = LockedParams()
 
 
 @dataclass(frozen=True)
@@ -54,9 +61,9 @@ class DriverConfig:
     node_id: int = 1
     eps_inv: float = 900.0
     tau_max: float = 30.0
-    J_kgm2: float = 0.025
-    b_nms: float = 1.0
-    k_nm_per_rad: float = 300.0
+    J_kgm2: float = _NOMINAL.J_kgm2
+    b_nms: float = _NOMINAL.b_nms
+    k_nm_per_rad: float = _NOMINAL.k_nm_per_rad
     feedforward: bool = False
     rate_cutoff_hz: float = 1000.0
     counts_per_rev: int = 2**18
@@ -75,71 +82,7 @@ class DriverConfig:
     first_session: int = 0x5EA1
 
 
-IDENTITY_Q = (1.0, 0.0, 1.0)
-
-
-def _q_matrix(q: tuple[float, float, float]) -> list[list[float]]:
-    return [[q[0], q[1]], [q[1], q[2]]]
-
-
-#: Longest watchdog a driver accepts: past it a lost stream keeps an old torque for too long.
-MAX_TIMEOUT_S = 2.0
-#: Largest E2E counter jump accepted as "frames lost": 3 lost frames in a row at most, not a gap the
-#: sequence check no longer sees (with 15, any counter but a repeat would pass).
-MAX_E2E_DELTA = 3
-
-#: ParamSet id name -> (config field, min, max, kind). Ranges are inclusive; kind "pow2": an int power of 2.
-PARAMS: dict[str, tuple[str, float, float, Any]] = {
-    "EPS_INV": ("eps_inv", 1.0, 1e5, float),
-    "TAU_MAX": ("tau_max", 1e-3, 32.0, float),
-    "MODEL_J": ("J_kgm2", 1e-6, 10.0, float),
-    "MODEL_B": ("b_nms", 1e-6, 1e3, float),
-    "MODEL_K": ("k_nm_per_rad", 1e-3, 1e6, float),
-    "SETPOINT_TIMEOUT": ("setpoint_timeout_s", 1e-4, MAX_TIMEOUT_S, float),
-    "ENCODER_TIMEOUT": ("encoder_timeout_s", 1e-4, MAX_TIMEOUT_S, float),
-    "FEEDFORWARD": ("feedforward", 0, 1, bool),
-    "RATE_CUTOFF": ("rate_cutoff_hz", 1.0, 3.4e38, float),  # about 3e38: no low-pass (plain difference)
-    "COUNTS_PER_REV": ("counts_per_rev", 2**10, 2**18, "pow2"),  # real absolute encoders: 10..18 bit
-    "E2E_MAX_DELTA": ("e2e_max_delta", 1, MAX_E2E_DELTA, int),
-    "TELEMETRY_DECIMATION": ("telemetry_decimation", 1, 100000, int),
-    "LOCKSTEP_PERIOD": ("lockstep_period_ticks", 0, 100000, int),
-    "Q11": ("Q", 1e-6, 1e6, float),
-    "Q12": ("Q", -1e6, 1e6, float),
-    "Q22": ("Q", 1e-6, 1e6, float),
-}
-_Q_INDEX = {"Q11": 0, "Q12": 1, "Q22": 2}
 FRESH_SLACK_S = 1e-7  # timeouts travel as float32: 0.0002 s arrives as 1.99999995e-4 s
-
-
-def param_value(cfg: DriverConfig, name: str) -> float:
-    """The current value of a bus parameter, as sent in ParamSet/ParamAck."""
-    if name in _Q_INDEX:
-        return float(cfg.Q[_Q_INDEX[name]])
-    return float(getattr(cfg, PARAMS[name][0]))
-
-
-def with_param(cfg: DriverConfig, name: str, typed: Any) -> DriverConfig:
-    """``cfg`` with parameter ``name`` set to ``typed``."""
-    if name in _Q_INDEX:
-        q = list(cfg.Q)
-        q[_Q_INDEX[name]] = typed
-        return replace(cfg, Q=tuple(q))
-    return replace(cfg, **{PARAMS[name][0]: typed})
-
-
-def check_param(name: str, value: float) -> Any | None:
-    """The typed value if ``value`` is in range for parameter ``name``, else None."""
-    _field, lo, hi, kind = PARAMS[name]
-    if not math.isfinite(value) or not lo <= value <= hi:
-        return None
-    if kind is bool:
-        return None if value not in (0.0, 1.0) else bool(value)
-    if kind is int:
-        return int(value) if value == int(value) else None
-    if kind == "pow2":
-        n = int(value)
-        return n if n == value and n & (n - 1) == 0 else None
-    return float(value)
 
 
 def _valid_session(s: int) -> int:
@@ -201,13 +144,10 @@ class DriverCore:
     def _build(self) -> None:
         """(Re)build the controller and the rate estimator from the configuration."""
         c = self.cfg
-        self.qp = ResClfQp(J=c.J_kgm2, b=c.b_nms, k=c.k_nm_per_rad, eps=1.0 / c.eps_inv, tau_max=c.tau_max,
-                           Q=None if c.Q == IDENTITY_Q else _q_matrix(c.Q))
-        # the largest command the MotorCommand frame can carry without exceeding tau_max once rounded
-        res = self.codec.spec("MotorCommand").by_name["TauM"].resolution
-        self._tau_limit = math.floor(c.tau_max / res + 1e-9) * res
-        self._tau_s_range = self.codec.signal_range("DriverTelemetry", "TauS")
-        self.estimator = RateEstimator(1.0 / c.control_rate_hz, c.rate_cutoff_hz)
+        self.law = TorqueLaw(c, self.codec.spec("MotorCommand").by_name["TauM"].resolution,
+                             self.codec.signal_range("DriverTelemetry", "TauS"))
+        self.qp = self.law.qp
+        self.estimator = self.law.estimator
         rx = getattr(self, "rx", None)
         if rx is None:  # receivers live as long as the driver: their counts are "since start"
             mk = self.codec.e2e_receiver
@@ -302,39 +242,24 @@ class DriverCore:
     def _control(self, s: dict[str, Any], seq: int, step: int) -> Out:
         c = self.cfg
         theta = theta_delta_from_counts(s["MotorCounts"], s["JointCounts"], c.counts_per_rev)
-        rate = self.estimator.update(theta, step)  # step > 1: ticks the plant skipped or frames lost
         sp = self._tau_d
         tau_d, tau_d_dot, tau_d_ddot = sp if sp is not None else (0.0, 0.0, 0.0)
-        if not c.feedforward:
-            tau_d_dot = tau_d_ddot = 0.0
-        else:
-            # between setpoints, tau_d follows its Taylor expansion from the setpoint's time (s = ticks
-            # since it arrived, at most one setpoint period): tau_d + tau_d_dot s + tau_d_ddot s^2 / 2
-            cap = c.lockstep_period_ticks or self._sp_interval
-            s_x = min(self._ticks - 1 - self._sp_tick, cap) * (1.0 / c.control_rate_hz)
-            tau_d = tau_d + s_x * (tau_d_dot + 0.5 * s_x * tau_d_ddot)
-            tau_d_dot = tau_d_dot + s_x * tau_d_ddot
-        res = self.qp.solve(theta, rate, tau_d, tau_d_dot, tau_d_ddot)
+        # between setpoints, with feedforward, tau_d follows its Taylor expansion from the setpoint's
+        # time: s = ticks since it arrived, at most one setpoint period (realtime: the last interval seen)
+        age = min(self._ticks - 1 - self._sp_tick, c.lockstep_period_ticks or self._sp_interval)
+        res, tau_m = self.law.step(theta, step, tau_d, tau_d_dot, tau_d_ddot, age)
         enabled = self.state == ENABLED
-        if sp is None:  # no setpoint of this session since enabling: hold zero torque
+        if sp is None or not enabled:  # no setpoint of this session since enabling: hold zero torque
             tau_m, active, saturated = 0.0, False, False
         else:
-            tau_m = res.tau_m if enabled else 0.0
-            active, saturated = enabled and res.active, enabled and res.saturated
-        lim = self._tau_limit
-        if tau_m > lim:
-            tau_m = lim
-        elif tau_m < -lim:
-            tau_m = -lim
+            active, saturated = res.active, res.saturated
         out = [frames.motor_command(self.codec, tau_m, seq, self._cmd_counter.next(),
                                     active=active, saturated=saturated,
                                     enabled=enabled, node_id=self.node_id)]
         self._telemetry_count += 1
         if self._telemetry_count >= c.telemetry_decimation:
             self._telemetry_count = 0
-            lo, hi = self._tau_s_range
-            tau_s = max(lo, min(hi, c.k_nm_per_rad * theta))
-            v = res.V if res.V < _FLOAT32_MAX else _FLOAT32_MAX
+            tau_s, v = self.law.telemetry(theta, res.V)
             out.append(frames.driver_telemetry(self.codec, tau_s, tau_m, v, node_id=self.node_id))
         return out
 

@@ -94,7 +94,7 @@ def clf_terms(r: Run) -> dict[str, np.ndarray]:
     est = RateEstimator(c.dt_s, c.rate_cutoff_hz)
     rate = np.array([est.update(float(th)) for th in theta])
     tau_d = np.nan_to_num(r.series.tau_d_nm, nan=0.0)
-    tau_max = min(c.tau_max, PARAMS["TAU_MAX"][2])  # what the driver was given
+    tau_max = min(c.tau_max, PARAMS["TAU_MAX"].hi)  # what the driver was given
     qp = ResClfQp(c.model.J_kgm2, c.model.b_nms, k, c.eps, tau_max)
     res = qp.solve_batch(theta, rate, tau_d)
     return {"V": res.V, "psi0": res.psi0, "psi1": res.psi1, "tau_m": res.tau_m, "active": res.active}

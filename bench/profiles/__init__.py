@@ -4,6 +4,7 @@ Public API::
 
     load_profile(name_or_path, overrides=()) -> Profile
     load_profile_text(text, source="<string>", overrides=()) -> Profile
+    build_from_data(data, source="<data>", overrides=()) -> Profile   # already parsed data
     profile_to_dict(profile) -> dict      # plain, YAML-dumpable, loads back equal
     list_profiles() -> list[str]
 
@@ -13,6 +14,7 @@ Errors are :class:`bench.errors.ConfigError` (source = file path or '<override>'
 from bench.profiles.loader import (
     OVERRIDE_SOURCE,
     apply_override,
+    build_from_data,
     list_profiles,
     load_profile,
     load_profile_text,
@@ -54,6 +56,7 @@ from bench.profiles.signals import (
 )
 
 __all__ = [
+    "build_from_data",
     "BUDGET_METRICS", "DEFAULT_REALTIME_BUDGET", "METRICS", "OVERRIDE_SOURCE", "TAU_D_FRAME_LIMIT_NM",
     "Chirp", "Constant", "Controller", "ControllerModel", "Disturbance", "Encoders", "Grab", "Limit",
     "Profile", "Push", "RandomPushes", "Ramp", "Rig", "Segment", "Sequence", "Setpoint", "Signal",

@@ -203,6 +203,12 @@ def load_profile_text(text: str, source: str = "<string>", overrides: Sequence[s
     return _build(data, source, overrides)
 
 
+def build_from_data(data: Any, source: str = "<data>", overrides: Sequence[str] = ()) -> Profile:
+    """A profile from already parsed data (e.g. :func:`profile_to_dict` of another profile) with
+    ``--set``-style overrides, validated exactly as :func:`load_profile` does; ``data`` is not changed."""
+    return _build(data if overrides else copy.deepcopy(data), source, overrides)
+
+
 def _build(data: Any, source: str, overrides: Sequence[str]) -> Profile:
     ctx = Ctx(source)
     if isinstance(overrides, str):

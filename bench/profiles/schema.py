@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import math
 import re
-import struct
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
-from bench.driver.core import MAX_TIMEOUT_S
-from bench.driver.core import PARAMS as DRIVER_PARAMS
+from bench.driver.params import MAX_TIMEOUT_S, SENT, profile_value, range_problem
+from bench.driver.params import PARAMS as DRIVER_PARAMS
 from bench.profiles._fields import Ctx, Obj, join
 from plant_emulator.models import WeightedLinkParams
 from bench.profiles.signals import Signal, check_signal_range, parse_signal, signal_to_dict
@@ -347,8 +346,8 @@ def _or_empty(v: Any) -> Any:
 
 def _counts_per_rev(ctx: Ctx, eo: Any) -> int:
     """An encoder resolution the driver takes: a power of two in its COUNTS_PER_REV range."""
-    _f, lo, hi, _kind = DRIVER_PARAMS["COUNTS_PER_REV"]
-    n = eo.integer("counts_per_rev", 262144, ge=int(lo), le=int(hi))
+    p = DRIVER_PARAMS["COUNTS_PER_REV"]
+    n = eo.integer("counts_per_rev", 262144, ge=int(p.lo), le=int(p.hi))
     if n & (n - 1):
         ctx.fail(eo.at("counts_per_rev"), f"must be a power of two (a real encoder's resolution: 2^10 .. 2^18), got {n}")
     return n
@@ -404,34 +403,20 @@ def _parse_q(ctx: Ctx, path: str, v: Any) -> Optional[tuple[tuple[float, float],
     return (m[0], m[1])  # type: ignore[return-value]
 
 
-def _f32(v: float) -> float:
-    """``v`` as the float32 a ParamSet frame carries it."""
-    return struct.unpack("<f", struct.pack("<f", v))[0] if math.isfinite(v) and abs(v) < 3.4e38 else v
-
-
-def _driver_range(ctx: Ctx, path: str, param: str, value: float) -> None:
-    """A value the driver receives as ParamSet ``param`` must be in the driver's range (the one table of
-    ranges is :data:`bench.driver.core.PARAMS`), as the float32 it travels as: a profile that validates
-    is never refused by the driver."""
-    _field, lo, hi, _kind = DRIVER_PARAMS[param]
-    v = _f32(value)
-    if not lo <= v <= hi:
-        ctx.fail(path, f"{value:g} is outside the driver's range {lo:g} .. {hi:g} (parameter {param})")
-
-
-def _check_driver_ranges(ctx: Ctx, o: Obj, mo: Obj, c: Controller) -> None:
-    _driver_range(ctx, o.at("eps_inv"), "EPS_INV", c.eps_inv)
-    if math.isfinite(c.tau_max):
-        _driver_range(ctx, o.at("tau_max"), "TAU_MAX", c.tau_max)
-    if math.isfinite(c.rate_cutoff_hz):
-        _driver_range(ctx, o.at("rate_cutoff_hz"), "RATE_CUTOFF", c.rate_cutoff_hz)
-    for key, param in (("J_kgm2", "MODEL_J"), ("b_nms", "MODEL_B"), ("k_nm_per_rad", "MODEL_K")):
-        # a model value left null is the rig's: then the rig's field is the one to blame
-        path = mo.at(key) if mo.data.get(key) is not None else f"rig.{key}"
-        _driver_range(ctx, path, param, getattr(c.model, key))
-    if c.Q is not None:
-        for (i, j), param in (((0, 0), "Q11"), ((0, 1), "Q12"), ((1, 1), "Q22")):
-            _driver_range(ctx, join(join(o.at("Q"), i), j), param, c.Q[i][j])
+def _check_driver_ranges(ctx: Ctx, profile: Profile, model_data: Any) -> None:
+    """Every value the bench sends the driver (the one table, :mod:`bench.driver.params`, says where
+    each comes from) must be in the driver's range as the float32 it travels as: a profile that
+    validates is never refused by the driver. A model value left null is the rig's: then the rig's
+    field is the one to blame."""
+    given = model_data if isinstance(model_data, dict) else {}
+    for name in SENT:
+        problem = range_problem(name, profile_value(profile, name))
+        if problem is not None:
+            path = DRIVER_PARAMS[name].profile_path or name
+            key = path.rsplit(".", 1)[-1]
+            if path.startswith("controller.model.") and given.get(key) is None:
+                path = f"rig.{key}"
+            ctx.fail(path, problem)
 
 
 def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
@@ -460,7 +445,6 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         Q=_parse_q(ctx, o.at("Q"), o.raw("Q", None)),
         model=model,
     )
-    _check_driver_ranges(ctx, o, mo, ctrl)
     return ctrl
 
 
@@ -655,7 +639,7 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         if getattr(tmo, key) < minimum * (1 - 1e-9):
             ctx.fail(join("timeouts", key), f"must be at least {what} ({minimum:g} s), got {getattr(tmo, key):g}")
 
-    return Profile(
+    profile = Profile(
         name=name,
         description=description,
         duration_s=duration,
@@ -672,6 +656,8 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         faults=_parse_faults(ctx, top.raw("faults", None)),
         mutant_exemptions=_parse_exemptions(ctx, top.raw("mutant_exemptions", None)),
     )
+    _check_driver_ranges(ctx, profile, _or_empty(top.raw("controller")).get("model"))
+    return profile
 
 
 def _parse_exemptions(ctx: Ctx, data: Any) -> tuple[MutantExemption, ...]:

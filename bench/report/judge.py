@@ -163,23 +163,36 @@ def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile
     profile = profile or recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
-    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
-                              setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s)
+    timing: dict[str, Any] = {}
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
-            metrics.update({k: v for k, v in ev.items() if k != "kind"})
-    metrics.update(frame_counts(series, metrics))
-    metrics["mode"] = rec.run.get("mode", "unknown")
-    # the share of the profile's duration the recording covers (a cut-off or aborted run falls short)
-    metrics["coverage"] = min(1.0, len(series.t_s) / profile.n_ticks) if profile.n_ticks else 0.0
+            timing.update({k: v for k, v in ev.items() if k != "kind"})
+    report = judge_series(series, profile, mode=rec.run.get("mode", "unknown"), timing=timing)
+    metrics = report.metrics
     if png is not None:
         plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
-    report = judge_metrics(metrics, profile.limits + (COVERAGE_LIMIT,), profile.name)
     if metrics["mode"] not in REALTIME_MODES:
         return report
     metrics.update(realtime_figures(rec, series, profile))
     budget, reason = realtime_verdict(metrics, profile, rec.events)
     return Report(report.profile, metrics, report.results, budget, reason)
+
+
+def judge_series(series: RunSeries, profile: Profile, *, mode: str,
+                 timing: dict[str, Any] | None = None) -> Report:
+    """A run's metrics from its series and the verdict on its profile's limits (the coverage limit
+    included): the one finishing step of the recording judge and of the batch (:mod:`bench.sim.batch`).
+
+    ``timing``: the run's timing figures (the ``timing`` event of a recording), merged into the metrics.
+    """
+    metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
+                              setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s)
+    metrics.update(timing or {})
+    metrics.update(frame_counts(series, metrics))
+    metrics["mode"] = mode
+    # the share of the profile's duration the recording covers (a cut-off or aborted run falls short)
+    metrics["coverage"] = min(1.0, len(series.t_s) / profile.n_ticks) if profile.n_ticks else 0.0
+    return judge_metrics(metrics, profile.limits + (COVERAGE_LIMIT,), profile.name)
 
 
 def frame_counts(series: RunSeries, timing: dict[str, Any]) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from bench.control.estimator import theta_delta_from_counts
+from bench.control.setpoint import tau_d_in_effect
 from bench.errors import ProtocolError
 from bench.protocol.observer import SessionObserver
 from bench.recording.reader import Recording
@@ -102,13 +103,6 @@ def _unwrap16(prev: int | None, seq: int) -> int:
     if delta >= 0x8000:
         delta -= 0x10000
     return prev + delta
-
-
-def tau_d_in_effect(tau_d: Any, tau_d_dot: Any, tau_d_ddot: Any, age_ticks: Any, rate_hz: float) -> Any:
-    """The tau_d a feedforward driver tracks ``age_ticks`` control periods after its setpoint arrived:
-    the setpoint's Taylor expansion, exactly as ``DriverCore._control`` forms it (floats or arrays)."""
-    s = age_ticks * (1.0 / rate_hz)
-    return tau_d + s * (tau_d_dot + 0.5 * s * tau_d_ddot)
 
 
 def extract_series(rec: Recording, codec, *, rate_hz: float, k_nm_per_rad: float, counts_per_rev: int,

@@ -72,6 +72,12 @@ typedef struct {
     void *event_ctx;
 } sea_driver_t;
 
+/* Bus parameters: ParamIds 1 .. SEA_N_PARAMS - 1 of the DBC value table. */
+#define SEA_N_PARAMS 17
+enum { SEA_PARAM_FLOAT = 0, SEA_PARAM_BOOL = 1, SEA_PARAM_INT = 2, SEA_PARAM_POW2 = 3 };
+/* The accepted range (inclusive) and kind of parameter id: 0, or -1 for an unknown id. */
+int sea_param_range(unsigned id, double *lo, double *hi, int *kind);
+
 void sea_config_default(sea_config_t *cfg);
 /* 0, or -1 if the configuration is not valid (e.g. Q not positive definite). */
 int sea_driver_init(sea_driver_t *d, const sea_config_t *cfg);

@@ -13,15 +13,16 @@
 #define MAX_E2E_DELTA 3
 #define NO_TIME INT64_MIN
 
-enum { K_FLOAT, K_BOOL, K_INT, K_POW2 };
+enum { K_FLOAT = SEA_PARAM_FLOAT, K_BOOL = SEA_PARAM_BOOL, K_INT = SEA_PARAM_INT, K_POW2 = SEA_PARAM_POW2 };
 
 typedef struct {
     double lo, hi;
     int kind;
 } param_range_t;
 
-/* ParamSet id -> range (inclusive), as bench/driver/core.py PARAMS; index = ParamId. */
-static const param_range_t PARAMS[17] = {
+/* ParamSet id -> range (inclusive), as the one table bench/driver/params.py PARAMS (tests/test_firmware.py
+ * checks they are equal, through sea_param_range); index = ParamId of the DBC value table. */
+static const param_range_t PARAMS[SEA_N_PARAMS] = {
     {0, 0, -1},                      /* 0: unknown */
     {1.0, 1e5, K_FLOAT},             /* EPS_INV */
     {1e-3, 32.0, K_FLOAT},           /* TAU_MAX */
@@ -40,6 +41,16 @@ static const param_range_t PARAMS[17] = {
     {1e-6, 1e6, K_FLOAT},            /* Q22 */
     {0, 100000, K_INT},              /* LOCKSTEP_PERIOD */
 };
+
+int sea_param_range(unsigned id, double *lo, double *hi, int *kind)
+{
+    if (id < 1 || id >= SEA_N_PARAMS)
+        return -1;
+    *lo = PARAMS[id].lo;
+    *hi = PARAMS[id].hi;
+    *kind = PARAMS[id].kind;
+    return 0;
+}
 
 void sea_config_default(sea_config_t *c)
 {
@@ -592,7 +603,7 @@ static void on_param(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_t 
         result = SEA_BENCH_PARAM_ACK_RESULT_BAD_FRAME_CHOICE;
     } else {
         d->param_seq = seq;
-        if (m.param_id < 1 || m.param_id > 16) {
+        if (m.param_id < 1 || m.param_id >= SEA_N_PARAMS) {
             result = SEA_BENCH_PARAM_ACK_RESULT_UNKNOWN_PARAM_CHOICE;
         } else if (d->state != SEA_DISABLED) {
             result = SEA_BENCH_PARAM_ACK_RESULT_NOT_DISABLED_CHOICE;
@@ -610,7 +621,7 @@ static void on_param(sea_driver_t *d, const uint8_t *data, uint8_t len, int64_t 
         }
     }
     if (result == SEA_BENCH_PARAM_ACK_RESULT_UNKNOWN_PARAM_CHOICE || result == SEA_BENCH_PARAM_ACK_RESULT_BAD_FRAME_CHOICE
-        || m.param_id < 1 || m.param_id > 16)
+        || m.param_id < 1 || m.param_id >= SEA_N_PARAMS)
         echo = isfinite(m.value) ? m.value : 0.0f; /* the request's value, as the DBC says */
     else
         echo = param_value(&d->cfg, m.param_id);
