@@ -300,7 +300,7 @@ def test_param_rate_cutoff_infinity_is_answered():
     assert b.d.cfg.rate_cutoff_hz == 1000.0
 
 
-@pytest.mark.parametrize("pid", [0, 17, 200, 255])
+@pytest.mark.parametrize("pid", [0, 21, 200, 255])
 def test_param_unknown_id(pid):
     b = Bench()
     before = b.d.cfg

@@ -1,8 +1,17 @@
-"""Controller core: RES-CLF QP torque control of an SEA (closed form (36)), CLF matrices, rate estimation.
+"""Controller core: RES-CLF QP torque control of an SEA (closed form (36)), CLF matrices, rate estimation,
+and the baseline PD and PD + disturbance-observer torque loops.
 
 Pure: no I/O, no clock, never imports ``can``.
 """
 
+from bench.control.baseline import (
+    CONTROLLER_KINDS,
+    BaselineResult,
+    PdDobTorque,
+    PdTorque,
+    dob_cutoff_hz,
+    pd_gains,
+)
 from bench.control.care import clf_matrices, p_eps
 from bench.control.estimator import (
     RateEstimator,
@@ -14,6 +23,12 @@ from bench.control.resclf import TAU_QP_LIMIT, ClfBatchResult, ClfResult, ResClf
 from bench.control.setpoint import setpoint_in_effect, tau_d_in_effect
 
 __all__ = [
+    "CONTROLLER_KINDS",
+    "BaselineResult",
+    "PdDobTorque",
+    "PdTorque",
+    "dob_cutoff_hz",
+    "pd_gains",
     "TAU_QP_LIMIT",
     "ClfBatchResult",
     "ClfResult",

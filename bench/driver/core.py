@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from bench.control import theta_delta_from_counts
+from bench.control import dob_cutoff_hz, pd_gains, theta_delta_from_counts
 from bench.driver.law import TorqueLaw
 from bench.driver.params import MAX_E2E_DELTA, MAX_TIMEOUT_S, PARAMS, check_param, param_value, with_param
 from bench.errors import ConfigError, ProtocolError
@@ -52,6 +52,7 @@ Out = list[tuple[int, bytes]]
 DISABLED, ENABLED, FAULT = "DISABLED", "ENABLED", "FAULT"
 #: the nominal rig (the plant's own defaults): what a driver's model is before any ParamSet
 _NOMINAL = LockedParams()
+_PD_KP, _PD_KD = pd_gains(_NOMINAL.J_kgm2, _NOMINAL.b_nms, _NOMINAL.k_nm_per_rad)
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,12 @@ class DriverConfig:
     Q: tuple[float, float, float] = (1.0, 0.0, 1.0)  # CLF weight (Q11, Q12, Q22); identity: eq. (45)
     #: lockstep: ticks per setpoint; tick n is answered only once setpoint n // m has arrived (0: off)
     lockstep_period_ticks: int = 0
+    #: the controller: index of ``bench.control.CONTROLLER_KINDS`` (0 res_clf_qp, 1 pd, 2 pd_dob)
+    controller_kind: int = 0
+    #: PD gains (pd, pd_dob; N m per N m, s) and the DOB's Q-filter cutoff (Hz): the tuning rule's defaults
+    pd_kp: float = _PD_KP
+    pd_kd: float = _PD_KD
+    dob_cutoff_hz: float = dob_cutoff_hz()
     #: the first session this driver grants (then +1 per OPEN_SESSION, never 0 in the low byte); a real
     #: driver starts at a random value on every boot (the driver process does), so a frame recorded
     #: before a reboot does not match; offline and lockstep runs use this fixed one (deterministic)
@@ -146,7 +153,7 @@ class DriverCore:
         c = self.cfg
         self.law = TorqueLaw(c, self.codec.spec("MotorCommand").by_name["TauM"].resolution,
                              self.codec.signal_range("DriverTelemetry", "TauS"))
-        self.qp = self.law.qp
+        self.controller = self.law.ctrl
         self.estimator = self.law.estimator
         rx = getattr(self, "rx", None)
         if rx is None:  # receivers live as long as the driver: their counts are "since start"
@@ -253,6 +260,7 @@ class DriverCore:
             tau_m, active, saturated = 0.0, False, False
         else:
             active, saturated = res.active, res.saturated
+        self.law.applied(tau_m)
         out = [frames.motor_command(self.codec, tau_m, seq, self._cmd_counter.next(),
                                     active=active, saturated=saturated,
                                     enabled=enabled, node_id=self.node_id)]

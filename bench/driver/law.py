@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from bench.control import RateEstimator, ResClfQp, ResClfQpBatch, setpoint_in_effect
+from bench.control import CONTROLLER_KINDS, PdDobTorque, PdTorque, RateEstimator, ResClfQp, ResClfQpBatch
+from bench.control import setpoint_in_effect
 from bench.errors import ConfigError
 
 __all__ = ["IDENTITY_Q", "FLOAT32_MAX", "TorqueLaw"]
@@ -32,6 +34,72 @@ _SHARED = ("control_rate_hz", "Q", "counts_per_rev", "telemetry_decimation")
 
 def _q_matrix(q: tuple[float, float, float]) -> list[list[float]] | None:
     return None if tuple(q) == IDENTITY_Q else [[q[0], q[1]], [q[1], q[2]]]
+
+
+class _Clf:
+    """The RES-CLF QP (scalar or batch) behind the controller interface (stateless)."""
+
+    def __init__(self, qp: Any) -> None:
+        self.qp = qp
+        self.solve = qp.solve
+
+    def applied(self, tau_m: Any) -> None:
+        pass
+
+
+def _controller(c: Any, J: Any, b: Any, k: Any, eps_inv: Any, tau_max: Any, kp: Any, kd: Any, fq: Any) -> Any:
+    """The controller of kind ``c.controller_kind`` (scalar parameters, or arrays for a group of runs)."""
+    kind = CONTROLLER_KINDS[c.controller_kind]
+    if kind == "pd":
+        return PdTorque(J, b, k, kp, kd, tau_max)
+    if kind == "pd_dob":
+        return PdDobTorque(J, b, k, kp, kd, tau_max, fq, 1.0 / c.control_rate_hz)
+    q = _q_matrix(c.Q)
+    if isinstance(J, np.ndarray):
+        return _Clf(ResClfQpBatch(J, b, k, 1.0 / eps_inv, tau_max, Q=q))
+    return _Clf(ResClfQp(J=J, b=b, k=k, eps=1.0 / eps_inv, tau_max=tau_max, Q=q))
+
+
+class _Grouped:
+    """A batch of drivers of several kinds: each kind's controller on its own runs, results merged."""
+
+    def __init__(self, groups: list[tuple[np.ndarray, Any]], n: int) -> None:
+        self.groups = groups
+        self.n = n
+
+    def solve(self, theta: Any, rate: Any, tau_d: Any, dot: Any, ddot: Any) -> Any:
+        out = {f: np.zeros(self.n, dtype=bool if f in ("active", "saturated") else float)
+               for f in ("tau_m", "active", "saturated", "V")}
+        for idx, ctrl in self.groups:
+            pick = [v[idx] if isinstance(v, np.ndarray) and v.ndim else v for v in (theta, rate, tau_d, dot, ddot)]
+            r = ctrl.solve(*pick)
+            for f, arr in out.items():
+                arr[idx] = getattr(r, f)
+        return _Merged(**out)
+
+    def applied(self, tau_m: Any) -> None:
+        for idx, ctrl in self.groups:
+            ctrl.applied(tau_m[idx])
+
+
+@dataclass(frozen=True, slots=True)
+class _Merged:
+    tau_m: np.ndarray
+    active: np.ndarray
+    saturated: np.ndarray
+    V: np.ndarray
+
+
+def _batch_controller(cfgs: list[Any], col: Any) -> Any:
+    """One controller over every run when they share a kind, else one per kind (:class:`_Grouped`)."""
+    kinds = np.array([c.controller_kind for c in cfgs])
+    groups = []
+    for kind in np.unique(kinds):
+        idx = np.nonzero(kinds == kind)[0]
+        sub = [cfgs[i] for i in idx]
+        groups.append((idx, _controller(sub[0], *(col(sub, f) for f in (
+            "J_kgm2", "b_nms", "k_nm_per_rad", "eps_inv", "tau_max", "pd_kp", "pd_kd", "dob_cutoff_hz")))))
+    return groups[0][1] if len(groups) == 1 else _Grouped(groups, len(cfgs))
 
 
 class TorqueLaw:
@@ -63,21 +131,19 @@ class TorqueLaw:
         self.feedforward: Any = self._flags([c.feedforward for c in cfgs]) if many else bool(c0.feedforward)
         self.k_nm_per_rad: Any = self._col(cfgs, "k_nm_per_rad")
         tau_max = self._col(cfgs, "tau_max")
-        q = _q_matrix(c0.Q)
         if many:
-            self.qp: Any = ResClfQpBatch(self._col(cfgs, "J_kgm2"), self._col(cfgs, "b_nms"), self.k_nm_per_rad,
-                                         1.0 / self._col(cfgs, "eps_inv"), tau_max, Q=q)
+            self.ctrl: Any = _batch_controller(cfgs, self._col)
             self.tau_limit: Any = np.floor(tau_max / tau_resolution + 1e-9) * tau_resolution
         else:
-            self.qp = ResClfQp(J=c0.J_kgm2, b=c0.b_nms, k=c0.k_nm_per_rad, eps=1.0 / c0.eps_inv, tau_max=c0.tau_max,
-                               Q=q)
+            self.ctrl = _controller(c0, c0.J_kgm2, c0.b_nms, c0.k_nm_per_rad, c0.eps_inv, c0.tau_max, c0.pd_kp,
+                                    c0.pd_kd, c0.dob_cutoff_hz)
             # the largest command the MotorCommand frame can carry without exceeding tau_max once rounded
             self.tau_limit = math.floor(c0.tau_max / tau_resolution + 1e-9) * tau_resolution
         self.estimator = RateEstimator(1.0 / c0.control_rate_hz, self._col(cfgs, "rate_cutoff_hz"))
         self.tau_s_range = tau_s_range
 
     def _col(self, cfgs: list[Any], name: str) -> Any:
-        if len(cfgs) == 1 and not self.batch:
+        if not self.batch:
             return getattr(cfgs[0], name)
         return np.array([float(getattr(c, name)) for c in cfgs])
 
@@ -97,12 +163,17 @@ class TorqueLaw:
         """
         rate = self.estimator.update(theta, steps)  # steps > 1: ticks the plant skipped or frames lost
         sp = setpoint_in_effect(tau_d, tau_d_dot, tau_d_ddot, age_ticks, self.rate_hz, self.feedforward)
-        res = self.qp.solve(theta, rate, *sp)
+        res = self.ctrl.solve(theta, rate, *sp)
         lim = self.tau_limit
         if self.batch:
             return res, np.minimum(np.maximum(res.tau_m, -lim), lim)
         tau_m = res.tau_m
         return res, (lim if tau_m > lim else -lim if tau_m < -lim else tau_m)
+
+    def applied(self, tau_m: Any) -> None:
+        """The command the driver sent this tick (zero when it held the torque): stateful controllers
+        (the disturbance observer) take it as the next tick's input."""
+        self.ctrl.applied(tau_m)
 
     def telemetry(self, theta: Any, v: Any) -> tuple[Any, Any]:
         """DriverTelemetry values: the spring torque the model sees (clipped to the frame's range) and the

@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+from bench.control.baseline import CONTROLLER_KINDS
 from bench.errors import ConfigError
 
 #: Longest watchdog a driver accepts: past it a lost stream keeps an old torque for too long.
@@ -52,7 +53,8 @@ class DriverParam:
             None: never sent by the bench (the driver keeps its default).
         read: the :class:`Profile` attribute path holding the value, when it is not ``profile_path``
             (``[i]`` indexes a tuple).
-        inf_as: what an infinite profile value is sent as; none_as: what a null one is sent as.
+        inf_as: what an infinite profile value is sent as; none_as: what a null one is sent as;
+            choices: a profile value that is one of these names is sent as its index.
         doc: one line for the reader.
     """
 
@@ -68,6 +70,7 @@ class DriverParam:
     index: int | None = None
     inf_as: float | None = None
     none_as: float | None = None
+    choices: tuple[str, ...] | None = None
 
 
 def _p(name: str, field: str, unit: str, lo: float, hi: float, kind: str, path: str | None, doc: str,
@@ -76,7 +79,7 @@ def _p(name: str, field: str, unit: str, lo: float, hi: float, kind: str, path: 
 
 
 #: The table, in the order the bench sends it (Q12 after Q11 and Q22: every intermediate Q stays
-#: positive definite; LOCKSTEP_PERIOD last).
+#: positive definite; the controller's gains before its kind; LOCKSTEP_PERIOD last).
 _ROWS: tuple[DriverParam, ...] = (
     _p("EPS_INV", "eps_inv", "1/s", 1.0, 1e5, "float", "controller.eps_inv", "RES-CLF rate 1/eps"),
     _p("TAU_MAX", "tau_max", "N m", 1e-3, 32.0, "float", "controller.tau_max", "motor torque bound",
@@ -99,6 +102,12 @@ _ROWS: tuple[DriverParam, ...] = (
     _p("Q11", "Q", "", 1e-6, 1e6, "float", "controller.Q[0][0]", "CLF weight Q[0][0]", index=0, none_as=1.0),
     _p("Q22", "Q", "", 1e-6, 1e6, "float", "controller.Q[1][1]", "CLF weight Q[1][1]", index=2, none_as=1.0),
     _p("Q12", "Q", "", -1e6, 1e6, "float", "controller.Q[0][1]", "CLF weight Q[0][1]", index=1, none_as=0.0),
+    _p("PD_KP", "pd_kp", "", 0, 1e12, "float", "controller.pd.kp", "PD gain on the torque error (pd, pd_dob)"),
+    _p("PD_KD", "pd_kd", "s", 0, 1e9, "float", "controller.pd.kd", "PD gain on its rate (pd, pd_dob)"),
+    _p("DOB_CUTOFF", "dob_cutoff_hz", "Hz", 0.1, 1e4, "float", "controller.dob.cutoff_hz",
+       "disturbance observer Q-filter cutoff (pd_dob)"),
+    _p("CONTROLLER_KIND", "controller_kind", "", 0, len(CONTROLLER_KINDS) - 1, "int", "controller.kind",
+       "controller: " + ", ".join(f"{i} {k}" for i, k in enumerate(CONTROLLER_KINDS)), choices=CONTROLLER_KINDS),
     _p("LOCKSTEP_PERIOD", "lockstep_period_ticks", "", 0, 100000, "int", "setpoint.rate_hz",
        "lockstep: ticks per setpoint (0: realtime, never waits)", read="setpoint_decimation"),
     _p("E2E_MAX_DELTA", "e2e_max_delta", "", 1, MAX_E2E_DELTA, "int", None, "largest E2E counter jump"),
@@ -175,6 +184,8 @@ def profile_value(profile: Any, name: str) -> float:
     v = _read(profile, p.read or p.profile_path)
     if v is None:
         v = p.none_as
+    if p.choices is not None and isinstance(v, str):
+        v = p.choices.index(v)
     v = float(v)
     if math.isinf(v) and p.inf_as is not None:
         v = p.inf_as

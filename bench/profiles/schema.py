@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
+from bench.control.baseline import CONTROLLER_KINDS, dob_cutoff_hz, pd_gains
 from bench.driver.params import MAX_TIMEOUT_S, SENT, profile_value, range_problem
 from bench.driver.params import PARAMS as DRIVER_PARAMS
 from bench.profiles._fields import Ctx, Obj, join
@@ -113,6 +114,25 @@ class ControllerModel:
 
 
 @dataclass(frozen=True, slots=True)
+class PdGains:
+    """PD gains of the baseline controllers (``pd``, ``pd_dob``): on the torque error (N m per N m) and
+    on its rate (s). A null in the file is the tuning rule's value for the controller's model."""
+
+    kp: float
+    kd: float
+
+
+@dataclass(frozen=True, slots=True)
+class DobParams:
+    """The ``pd_dob`` disturbance observer's Q-filter cutoff (Hz); null: the tuning rule's value."""
+
+    cutoff_hz: float
+
+
+_NOMINAL_PD = pd_gains(_PHYS.J_kgm2, _PHYS.b_nms, _PHYS.k_nm_per_rad)
+
+
+@dataclass(frozen=True, slots=True)
 class Controller:
     eps_inv: float
     tau_max: float
@@ -122,6 +142,10 @@ class Controller:
     transport_delay_ticks: int
     Q: Optional[tuple[tuple[float, float], tuple[float, float]]]
     model: ControllerModel
+    #: ``res_clf_qp`` (the paper's controller), ``pd`` or ``pd_dob`` (:mod:`bench.control.baseline`)
+    kind: str = "res_clf_qp"
+    pd: PdGains = PdGains(*_NOMINAL_PD)
+    dob: DobParams = DobParams(dob_cutoff_hz())
 
     @property
     def eps(self) -> float:
@@ -423,7 +447,8 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
     o = ctx.obj(
         "controller",
         data,
-        ("eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q", "model"),
+        ("kind", "eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q",
+         "model", "pd", "dob"),
     )
     mo = ctx.obj("controller.model", _or_empty(o.raw("model", None)), tuple(ControllerModel.__dataclass_fields__))
     model = ControllerModel(
@@ -444,8 +469,22 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         transport_delay_ticks=o.integer("transport_delay_ticks", 0, ge=0, le=10),
         Q=_parse_q(ctx, o.at("Q"), o.raw("Q", None)),
         model=model,
+        kind=o.choice("kind", CONTROLLER_KINDS, "res_clf_qp"),
+        **_parse_baselines(ctx, o, model),
     )
     return ctrl
+
+
+def _parse_baselines(ctx: Ctx, o: Obj, model: ControllerModel) -> dict[str, Any]:
+    """``controller.pd`` (kp, kd) and ``controller.dob`` (cutoff_hz); a null is the tuning rule's value
+    for the controller's model (:func:`bench.control.pd_gains`, :func:`bench.control.dob_cutoff_hz`)."""
+    kp0, kd0 = pd_gains(model.J_kgm2, model.b_nms, model.k_nm_per_rad)
+    po = ctx.obj("controller.pd", _or_empty(o.raw("pd", None)), tuple(PdGains.__dataclass_fields__))
+    kp, kd = po.number("kp", None, ge=0.0, le=1e12), po.number("kd", None, ge=0.0, le=1e9)
+    do = ctx.obj("controller.dob", _or_empty(o.raw("dob", None)), tuple(DobParams.__dataclass_fields__))
+    fq = do.number("cutoff_hz", None, gt=0.0, le=_BIG)
+    return {"pd": PdGains(kp0 if kp is None else kp, kd0 if kd is None else kd),
+            "dob": DobParams(dob_cutoff_hz() if fq is None else fq)}
 
 
 def _parse_setpoint(ctx: Ctx, data: Any, ctrl: Controller) -> Setpoint:
@@ -719,6 +758,9 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
             "transport_delay_ticks": c.transport_delay_ticks,
             "Q": None if c.Q is None else [list(r) for r in c.Q],
             "model": {"J_kgm2": c.model.J_kgm2, "b_nms": c.model.b_nms, "k_nm_per_rad": c.model.k_nm_per_rad},
+            "kind": c.kind,
+            "pd": {"kp": c.pd.kp, "kd": c.pd.kd},
+            "dob": {"cutoff_hz": c.dob.cutoff_hz},
         },
         "setpoint": {"rate_hz": p.setpoint.rate_hz, "signal": signal_to_dict(p.setpoint.signal)},
         "disturbances": [d.as_mapping() for d in p.disturbances],
