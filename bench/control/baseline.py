@@ -69,9 +69,9 @@ CONTROLLER_KINDS: tuple[str, ...] = ("res_clf_qp", "pd", "pd_dob")
 #: Default PD closed loop: critically damped, with the natural frequency whose measured -3 dB bandwidth
 #: on the nominal locked rig equals the RES-CLF's at 1/eps = 900 (``python -m bench.sim.tuning``).
 PD_ZETA = 1.0
-PD_OMEGA_N_RAD_S = 600.0
+PD_OMEGA_N_RAD_S = 340.0
 #: Default Q-filter cutoff of the DOB, per natural frequency of the PD loop (f_q = ratio * omega_n / 2 pi).
-DOB_CUTOFF_PER_OMEGA_N = 0.5
+DOB_CUTOFF_PER_OMEGA_N = 1.0
 
 
 def pd_gains(J: float, b: float, k: float, omega_n: float = PD_OMEGA_N_RAD_S,

@@ -228,6 +228,7 @@ def simulate_chunk(codec: Codec, profiles: list[Profile], sp: np.ndarray, teleme
         rec.dcounts[n] = dc
         theta = deflection_of_difference(dc, cpr)
         res, tau_m = law.step(theta, 1, tau_d, tdd, tddd, age)
+        law.applied(tau_m)  # an enabled driver with a setpoint sends what it computed
         raw = np.rint(tau_m / sc_m)
         rec.tau_m_raw[n] = raw
         rec.flags[n] = res.active.astype(np.uint8) | (res.saturated.astype(np.uint8) << 1)
