@@ -116,10 +116,11 @@ class CDriverCore:
 
         lib = self._lib = load_lib()
         c = config or DriverConfig()
-        v = (ctypes.c_double * 17)(c.node_id, c.eps_inv, c.tau_max, c.J_kgm2, c.b_nms, c.k_nm_per_rad,
+        v = (ctypes.c_double * 21)(c.node_id, c.eps_inv, c.tau_max, c.J_kgm2, c.b_nms, c.k_nm_per_rad,
                                    c.setpoint_timeout_s, c.encoder_timeout_s, float(c.feedforward),
                                    c.rate_cutoff_hz, c.counts_per_rev, c.e2e_max_delta, c.telemetry_decimation,
-                                   *c.Q, c.lockstep_period_ticks)
+                                   *c.Q, c.lockstep_period_ticks, c.pd_kp, c.pd_kd, c.dob_cutoff_hz,
+                                   c.controller_kind)
         self._mem = ctypes.create_string_buffer(lib.sea_shim_sizeof())
         if lib.sea_shim_init_full(self._mem, v, c.control_rate_hz, c.heartbeat_period_s, c.first_session) != 0:
             raise ValueError("C driver refused the configuration")
@@ -182,12 +183,13 @@ class CDriverCore:
         """The configuration as a :class:`bench.driver.core.DriverConfig` (float32 values widened)."""
         from bench.driver.core import DriverConfig
 
-        v = (ctypes.c_double * 17)()
+        v = (ctypes.c_double * 21)()
         self._lib.sea_shim_config(self._mem, v)
         return DriverConfig(node_id=int(v[0]), eps_inv=v[1], tau_max=v[2], J_kgm2=v[3], b_nms=v[4],
                             k_nm_per_rad=v[5], setpoint_timeout_s=v[6], encoder_timeout_s=v[7],
                             feedforward=bool(v[8]), rate_cutoff_hz=v[9], counts_per_rev=int(v[10]),
                             e2e_max_delta=int(v[11]), telemetry_decimation=int(v[12]), Q=(v[13], v[14], v[15]),
-                            lockstep_period_ticks=int(v[16]))
+                            lockstep_period_ticks=int(v[16]), pd_kp=v[17], pd_kd=v[18], dob_cutoff_hz=v[19],
+                            controller_kind=int(v[20]))
 
     late_cycles = property(lambda self: self._counter(0))

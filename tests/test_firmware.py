@@ -103,6 +103,16 @@ def test_c_driver_ranges_equal_the_one_parameter_table():
     assert c_param_ranges(fw.load_lib()) == table_ranges()
 
 
+def test_c_driver_defaults_equal_the_python_drivers():
+    """Before any ParamSet the C driver holds what DriverCore holds (the tuning rule's gains included),
+    as float32."""
+    from bench.driver.core import DriverConfig
+    from bench.driver.params import PARAMS, param_value
+
+    c, py = fw.CDriverCore().cfg, DriverConfig()
+    assert {n: np.float32(param_value(c, n)) for n in PARAMS} == {n: np.float32(param_value(py, n)) for n in PARAMS}
+
+
 def test_the_range_check_sees_one_differing_bound(tmp_path, monkeypatch):
     """A C table that differs in one bound (a broken build) or a Python table that differs is caught."""
     import ctypes
@@ -252,6 +262,22 @@ def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name
     assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
     assert c.report.passed == py.passed
     assert m_c["torque_limit_violations"] == 0 and m_c["bad_frames"] == 0 and m_c["stale_commands"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, kind", [("step", "pd"), ("step", "pd_dob"), ("weighted_sine", "pd_dob")])
+def test_lockstep_with_the_c_driver_matches_the_python_driver_for_every_kind(tmp_path, name, kind):
+    """The baseline loops of the C driver (firmware/src/sea_clf.c sea_pd_*) against DriverCore's, as above."""
+    exe = _built("sea-driver")
+    prof = load_profile(name, [f"duration_s={LOCKSTEP_S!r}", f"controller.kind={kind}"])
+    py = simulate(prof, tmp_path / "py.mcap").report
+    c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "c.mcap", mode="lockstep",
+                                    driver_exe=exe, startup_timeout_s=60))
+    assert c.aborted is None
+    m_py, m_c = py.metrics, c.report.metrics
+    assert m_c["samples"] == m_py["samples"]
+    assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
+    assert c.report.passed == py.passed
 
 
 @pytest.mark.slow

@@ -33,6 +33,26 @@ int sea_clf_init(sea_clf_t *c, double J, double b, double k, double eps, double 
 void sea_clf_solve(const sea_clf_t *c, float theta_delta, float theta_delta_dot, float tau_d,
                    float tau_d_dot, float tau_d_ddot, sea_clf_result_t *r);
 
+/* Baseline torque loops (bench/control/baseline.py): PD on the torque error with model-inverse
+ * feedforward, and PD + disturbance observer (nominal-model inverse, Q = 1/(tau_q s + 1)^2). Same
+ * arithmetic, in the same order, in float32. The result reuses sea_clf_result_t: tau_qp is the
+ * unsaturated command, V the squared torque error, psi0 = psi1 = 0, active always 1. */
+typedef struct {
+    float k, bk, jk, kp, kd, tau_max;
+    uint8_t dob;
+    float alpha, c1, c2;      /* Q-filter stage gain; (b/k) wq and (J/k) wq^2 */
+    float ys0, ys1, yu0, yu1; /* cascades on tau_s and on the command sent */
+    float u_prev, d_hat;
+} sea_pd_t;
+
+/* 0, or -1 for an invalid parameter (the loop is then unchanged); dob: 1 for pd_dob. */
+int sea_pd_init(sea_pd_t *p, double J, double b, double k, double kp, double kd, double tau_max, int dob,
+                double cutoff_hz, double dt_s);
+void sea_pd_solve(sea_pd_t *p, float theta_delta, float theta_delta_dot, float tau_d, float tau_d_dot,
+                  float tau_d_ddot, sea_clf_result_t *r);
+/* The command the driver sent this tick (the observer's input for the next one). */
+void sea_pd_applied(sea_pd_t *p, float tau_m);
+
 typedef struct {
     float alpha, inv_dt, pole;
     float prev, rate;

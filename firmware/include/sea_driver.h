@@ -29,6 +29,8 @@ typedef struct {
     uint8_t node_id;
     float eps_inv, tau_max, J, b, k, rate_cutoff_hz, setpoint_timeout_s, encoder_timeout_s;
     float q11, q12, q22;
+    float pd_kp, pd_kd, dob_cutoff_hz; /* baseline loops (pd, pd_dob) */
+    uint8_t controller_kind;           /* 0 res_clf_qp, 1 pd, 2 pd_dob (bench.control.CONTROLLER_KINDS) */
     uint8_t feedforward, e2e_max_delta;
     uint32_t counts_per_rev, telemetry_decimation, lockstep_period;
     double control_rate_hz;
@@ -42,6 +44,7 @@ typedef void (*sea_event_fn)(void *ctx, int64_t now_ns, const char *kind, int32_
 typedef struct {
     sea_config_t cfg;
     sea_clf_t clf;
+    sea_pd_t pd; /* controller_kind 1 or 2 */
     sea_rate_t rate;
     sea_e2e_rx_t rx_enc, rx_sp;
     sea_state_t state;
@@ -73,7 +76,7 @@ typedef struct {
 } sea_driver_t;
 
 /* Bus parameters: ParamIds 1 .. SEA_N_PARAMS - 1 of the DBC value table. */
-#define SEA_N_PARAMS 17
+#define SEA_N_PARAMS 21
 enum { SEA_PARAM_FLOAT = 0, SEA_PARAM_BOOL = 1, SEA_PARAM_INT = 2, SEA_PARAM_POW2 = 3 };
 /* The accepted range (inclusive) and kind of parameter id: 0, or -1 for an unknown id. */
 int sea_param_range(unsigned id, double *lo, double *hi, int *kind);

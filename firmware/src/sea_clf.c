@@ -118,6 +118,68 @@ void sea_clf_solve(const sea_clf_t *c, float theta_delta, float theta_delta_dot,
     r->e_dot = ed;
 }
 
+int sea_pd_init(sea_pd_t *p, double J, double b, double k, double kp, double kd, double tau_max, int dob,
+                double cutoff_hz, double dt_s)
+{
+    double wq;
+    if (!(J > 0.0 && b > 0.0 && k > 0.0 && kp >= 0.0 && kd >= 0.0 && tau_max > 0.0))
+        return -1;
+    if (dob && !(cutoff_hz > 0.0 && dt_s > 0.0))
+        return -1;
+    wq = 2.0 * 3.14159265358979323846 * cutoff_hz;
+    p->k = (float)k;
+    p->bk = (float)(b / k);
+    p->jk = (float)(J / k);
+    p->kp = (float)kp;
+    p->kd = (float)kd;
+    p->tau_max = (float)tau_max;
+    p->dob = (uint8_t)(dob != 0);
+    p->alpha = (float)(-expm1(-wq * dt_s));
+    p->c2 = (float)(J / k * wq * wq);
+    p->c1 = (float)(b / k * wq);
+    p->ys0 = p->ys1 = p->yu0 = p->yu1 = p->u_prev = p->d_hat = 0.0f;
+    return 0;
+}
+
+void sea_pd_solve(sea_pd_t *p, float theta_delta, float theta_delta_dot, float tau_d, float tau_d_dot,
+                  float tau_d_ddot, sea_clf_result_t *r)
+{
+    const float e = p->k * theta_delta - tau_d;
+    const float ed = p->k * theta_delta_dot - tau_d_dot;
+    float u = (tau_d + p->bk * tau_d_dot + p->jk * tau_d_ddot) - p->kp * e - p->kd * ed;
+    if (p->dob) {
+        const float a = p->alpha;
+        const float x = p->k * theta_delta;
+        p->ys0 = p->ys0 + a * (x - p->ys0);
+        p->ys1 = p->ys1 + a * (p->ys0 - p->ys1);
+        p->yu0 = p->yu0 + a * (p->u_prev - p->yu0);
+        p->yu1 = p->yu1 + a * (p->yu0 - p->yu1);
+        p->d_hat = p->c2 * (x - 2.0f * p->ys0 + p->ys1) + p->c1 * (p->ys0 - p->ys1) + p->ys1 - p->yu1;
+        u = u - p->d_hat;
+    }
+    r->tau_qp = u;
+    r->active = 1;
+    if (u > p->tau_max) {
+        r->tau_m = p->tau_max;
+        r->saturated = 1;
+    } else if (u < -p->tau_max) {
+        r->tau_m = -p->tau_max;
+        r->saturated = 1;
+    } else {
+        r->tau_m = u;
+        r->saturated = 0;
+    }
+#ifdef SEA_MUTANT_TAU_SCALE
+    r->tau_m *= SEA_MUTANT_TAU_SCALE;
+#endif
+    r->V = e * e;
+    r->psi0 = r->psi1 = 0.0f;
+    r->e = e;
+    r->e_dot = ed;
+}
+
+void sea_pd_applied(sea_pd_t *p, float tau_m) { p->u_prev = tau_m; }
+
 void sea_rate_init(sea_rate_t *r, double dt_s, double cutoff_hz)
 {
     r->plain = isinf(cutoff_hz) ? 1 : 0;

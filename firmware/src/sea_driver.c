@@ -40,6 +40,10 @@ static const param_range_t PARAMS[SEA_N_PARAMS] = {
     {-1e6, 1e6, K_FLOAT},            /* Q12 */
     {1e-6, 1e6, K_FLOAT},            /* Q22 */
     {0, 100000, K_INT},              /* LOCKSTEP_PERIOD */
+    {0, 1e12, K_FLOAT},              /* PD_KP */
+    {0, 1e9, K_FLOAT},               /* PD_KD */
+    {0.1, 1e4, K_FLOAT},             /* DOB_CUTOFF */
+    {0, 2, K_INT},                   /* CONTROLLER_KIND: 0 res_clf_qp, 1 pd, 2 pd_dob */
 };
 
 int sea_param_range(unsigned id, double *lo, double *hi, int *kind)
@@ -74,6 +78,12 @@ void sea_config_default(sea_config_t *c)
     c->q12 = 0.0f;
     c->q22 = 1.0f;
     c->lockstep_period = 0;
+    /* the tuning rule of bench/control/baseline.py on the nominal model: zeta 1, omega_n 340 rad/s,
+     * Q-filter at omega_n (PD_OMEGA_N_RAD_S, PD_ZETA, DOB_CUTOFF_PER_OMEGA_N) */
+    c->pd_kp = (float)(340.0 * 340.0 * 0.025 / 300.0 - 1.0);
+    c->pd_kd = (float)((2.0 * 1.0 * 340.0 * 0.025 - 1.0) / 300.0);
+    c->dob_cutoff_hz = (float)(1.0 * 340.0 / (2.0 * 3.14159265358979323846));
+    c->controller_kind = 0;
     c->first_session = 0x5EA1;
 }
 
@@ -92,8 +102,16 @@ static void event(sea_driver_t *d, int64_t now, const char *kind, int32_t a, int
 static int rebuild(sea_driver_t *d)
 {
     const sea_config_t *c = &d->cfg;
-    if (sea_clf_init(&d->clf, c->J, c->b, c->k, 1.0 / (double)c->eps_inv, c->tau_max, c->q11, c->q12, c->q22))
+    if (c->controller_kind == 0) {
+        if (sea_clf_init(&d->clf, c->J, c->b, c->k, 1.0 / (double)c->eps_inv, c->tau_max, c->q11, c->q12, c->q22))
+            return -1;
+    } else if (c->controller_kind <= 2) {
+        if (sea_pd_init(&d->pd, c->J, c->b, c->k, c->pd_kp, c->pd_kd, c->tau_max, c->controller_kind == 2,
+                        c->dob_cutoff_hz, 1.0 / c->control_rate_hz))
+            return -1;
+    } else {
         return -1;
+    }
     d->raw_limit = (int32_t)floor((double)c->tau_max / 0.001 + 1e-9);
     if (d->raw_limit > 32767)
         d->raw_limit = 32767;
@@ -260,7 +278,10 @@ static void control(sea_driver_t *d, uint32_t motor, uint32_t joint, uint16_t se
         tau_d = tau_d + s_x * (tau_d_dot + 0.5f * s_x * tau_d_ddot);
         tau_d_dot = tau_d_dot + s_x * tau_d_ddot;
     }
-    sea_clf_solve(&d->clf, theta, rate, tau_d, tau_d_dot, tau_d_ddot, &res);
+    if (c->controller_kind == 0)
+        sea_clf_solve(&d->clf, theta, rate, tau_d, tau_d_dot, tau_d_ddot, &res);
+    else
+        sea_pd_solve(&d->pd, theta, rate, tau_d, tau_d_dot, tau_d_ddot, &res);
     if (!d->has_sp) { /* no setpoint of this session since enabling: hold zero torque (rule 7) */
         tau_m = 0.0f;
         active = saturated = 0;
@@ -272,6 +293,10 @@ static void control(sea_driver_t *d, uint32_t motor, uint32_t joint, uint16_t se
 #endif
         active = (uint8_t)(enabled && res.active);
         saturated = (uint8_t)(enabled && res.saturated);
+    }
+    if (c->controller_kind != 0) { /* the observer's input: the command sent, within the frame's limit */
+        const float lim = (float)d->raw_limit * 0.001f;
+        sea_pd_applied(&d->pd, tau_m > lim ? lim : (tau_m < -lim ? -lim : tau_m));
     }
     f = push(out, frame_id(d, SEA_MOTOR_COMMAND_CLASS));
     if (f) {
@@ -538,6 +563,10 @@ static float param_value(const sea_config_t *c, uint8_t id)
     case 14: return c->q12;
     case 15: return c->q22;
     case 16: return (float)c->lockstep_period;
+    case 17: return c->pd_kp;
+    case 18: return c->pd_kd;
+    case 19: return c->dob_cutoff_hz;
+    case 20: return (float)c->controller_kind;
     default: return 0.0f;
     }
 }
@@ -561,6 +590,10 @@ static void set_param(sea_config_t *c, uint8_t id, double v)
     case 14: c->q12 = (float)v; break;
     case 15: c->q22 = (float)v; break;
     case 16: c->lockstep_period = (uint32_t)v; break;
+    case 17: c->pd_kp = (float)v; break;
+    case 18: c->pd_kd = (float)v; break;
+    case 19: c->dob_cutoff_hz = (float)v; break;
+    case 20: c->controller_kind = (uint8_t)v; break;
     default: break;
     }
 }

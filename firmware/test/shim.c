@@ -111,9 +111,10 @@ void sea_shim_config(const sea_driver_t *d, double *out)
     out[9] = c->rate_cutoff_hz; out[10] = c->counts_per_rev; out[11] = c->e2e_max_delta;
     out[12] = c->telemetry_decimation; out[13] = c->q11; out[14] = c->q12; out[15] = c->q22;
     out[16] = c->lockstep_period;
+    out[17] = c->pd_kp; out[18] = c->pd_kd; out[19] = c->dob_cutoff_hz; out[20] = c->controller_kind;
 }
 
-/* Initialise from a full configuration: v as sea_shim_config's out (v[0] node id). */
+/* Initialise from a full configuration: v as sea_shim_config's out (v[0] node id, 21 values). */
 int sea_shim_init_full(sea_driver_t *d, const double *v, double rate_hz, double heartbeat_s, int first_session)
 {
     sea_config_t c;
@@ -124,6 +125,8 @@ int sea_shim_init_full(sea_driver_t *d, const double *v, double rate_hz, double 
     c.rate_cutoff_hz = (float)v[9]; c.counts_per_rev = (uint32_t)v[10]; c.e2e_max_delta = (uint8_t)v[11];
     c.telemetry_decimation = (uint32_t)v[12]; c.q11 = (float)v[13]; c.q12 = (float)v[14]; c.q22 = (float)v[15];
     c.lockstep_period = (uint32_t)v[16];
+    c.pd_kp = (float)v[17]; c.pd_kd = (float)v[18]; c.dob_cutoff_hz = (float)v[19];
+    c.controller_kind = (uint8_t)v[20];
     c.control_rate_hz = rate_hz;
     c.heartbeat_period_ns = (int64_t)(heartbeat_s * 1e9);
     c.first_session = (uint16_t)first_session;
