@@ -77,6 +77,9 @@ def theta_delta_from_counts(motor_counts: Any, joint_counts: Any, counts_per_rev
         raise ConfigError(f"counts_per_rev must be a positive int, got {counts_per_rev!r}",
                           field="counts_per_rev")
     cpr = int(counts_per_rev)
+    if isinstance(motor_counts, (int, np.integer)) and isinstance(joint_counts, (int, np.integer)):
+        half = cpr // 2  # the driver's per-tick path: plain int arithmetic, no array on the way
+        return ((int(motor_counts) - int(joint_counts) + half) % cpr - half) * (_TWO_PI / cpr)
     return deflection_of_difference(count_difference(motor_counts, joint_counts, cpr), cpr)
 
 

@@ -141,6 +141,10 @@ class TorqueLaw:
             self.tau_limit = math.floor(c0.tau_max / tau_resolution + 1e-9) * tau_resolution
         self.estimator = RateEstimator(1.0 / c0.control_rate_hz, self._col(cfgs, "rate_cutoff_hz"))
         self.tau_s_range = tau_s_range
+        self._solve = self.ctrl.solve
+        #: the command the driver sent this tick (zero when it held the torque): stateful controllers
+        #: (the disturbance observer) take it as the next tick's input
+        self.applied = self.ctrl.applied
 
     def _col(self, cfgs: list[Any], name: str) -> Any:
         if not self.batch:
@@ -162,18 +166,16 @@ class TorqueLaw:
             motor torque, clamped to the largest MotorCommand value within ``tau_max``.
         """
         rate = self.estimator.update(theta, steps)  # steps > 1: ticks the plant skipped or frames lost
-        sp = setpoint_in_effect(tau_d, tau_d_dot, tau_d_ddot, age_ticks, self.rate_hz, self.feedforward)
-        res = self.ctrl.solve(theta, rate, *sp)
+        if self.feedforward is False:  # the setpoint held, no derivatives (the common case, kept cheap)
+            res = self._solve(theta, rate, tau_d, 0.0, 0.0)
+        else:
+            res = self._solve(theta, rate, *setpoint_in_effect(tau_d, tau_d_dot, tau_d_ddot, age_ticks,
+                                                                self.rate_hz, self.feedforward))
         lim = self.tau_limit
         if self.batch:
             return res, np.minimum(np.maximum(res.tau_m, -lim), lim)
         tau_m = res.tau_m
         return res, (lim if tau_m > lim else -lim if tau_m < -lim else tau_m)
-
-    def applied(self, tau_m: Any) -> None:
-        """The command the driver sent this tick (zero when it held the torque): stateful controllers
-        (the disturbance observer) take it as the next tick's input."""
-        self.ctrl.applied(tau_m)
 
     def telemetry(self, theta: Any, v: Any) -> tuple[Any, Any]:
         """DriverTelemetry values: the spring torque the model sees (clipped to the frame's range) and the
