@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from typing import Any, Optional
 
+from bench.control.baseline import CONTROLLER_KINDS, dob_cutoff_hz, pd_gains
 from bench.profiles.driver_ranges import MAX_TIMEOUT_S, check_driver_ranges, counts_per_rev
 from bench.profiles.model import (
     BIG,
@@ -22,7 +23,9 @@ from bench.profiles.model import (
     TAU_MAX_LIMIT_NM,
     Controller,
     ControllerModel,
+    DobParams,
     Encoders,
+    PdGains,
     Profile,
     Rig,
     Setpoint,
@@ -30,7 +33,7 @@ from bench.profiles.model import (
 )
 from bench.profiles.sections import parse_budget, parse_disturbance, parse_exemptions, parse_faults, parse_limits
 from bench.profiles.signals import check_signal_range, parse_signal
-from bench.validation import Ctx, join, type_name
+from bench.validation import Ctx, Obj, join, type_name
 
 __all__ = ["TOP_KEYS", "build_profile"]
 
@@ -111,7 +114,8 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
     o = ctx.obj(
         "controller",
         data,
-        ("eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q", "model"),
+        ("kind", "eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q",
+         "model", "pd", "dob"),
     )
     mo = ctx.obj("controller.model", _or_empty(o.raw("model", None)), tuple(ControllerModel.__dataclass_fields__))
     model = ControllerModel(
@@ -132,9 +136,22 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         transport_delay_ticks=o.integer("transport_delay_ticks", 0, ge=0, le=10),
         Q=_parse_q(ctx, o.at("Q"), o.raw("Q", None)),
         model=model,
+        kind=o.choice("kind", CONTROLLER_KINDS, "res_clf_qp"),
+        **_parse_baselines(ctx, o, model),
     )
-    check_driver_ranges(ctx, o, mo, ctrl)
     return ctrl
+
+
+def _parse_baselines(ctx: Ctx, o: Obj, model: ControllerModel) -> dict[str, Any]:
+    """``controller.pd`` (kp, kd) and ``controller.dob`` (cutoff_hz); a null is the tuning rule's value
+    for the controller's model (:func:`bench.control.pd_gains`, :func:`bench.control.dob_cutoff_hz`)."""
+    kp0, kd0 = pd_gains(model.J_kgm2, model.b_nms, model.k_nm_per_rad)
+    po = ctx.obj("controller.pd", _or_empty(o.raw("pd", None)), tuple(PdGains.__dataclass_fields__))
+    kp, kd = po.number("kp", None, ge=0.0, le=1e12), po.number("kd", None, ge=0.0, le=1e9)
+    do = ctx.obj("controller.dob", _or_empty(o.raw("dob", None)), tuple(DobParams.__dataclass_fields__))
+    fq = do.number("cutoff_hz", None, gt=0.0, le=BIG)
+    return {"pd": PdGains(kp0 if kp is None else kp, kd0 if kd is None else kd),
+            "dob": DobParams(dob_cutoff_hz() if fq is None else fq)}
 
 
 def _parse_setpoint(ctx: Ctx, data: Any, ctrl: Controller) -> Setpoint:
@@ -192,7 +209,7 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         if getattr(tmo, key) < minimum * (1 - 1e-9):
             ctx.fail(join("timeouts", key), f"must be at least {what} ({minimum:g} s), got {getattr(tmo, key):g}")
 
-    return Profile(
+    profile = Profile(
         name=name,
         description=description,
         duration_s=duration,
@@ -209,3 +226,5 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         faults=parse_faults(ctx, top.raw("faults", None)),
         mutant_exemptions=parse_exemptions(ctx, top.raw("mutant_exemptions", None)),
     )
+    check_driver_ranges(ctx, profile, _or_empty(top.raw("controller")).get("model"))
+    return profile
