@@ -74,6 +74,65 @@ def test_the_codec_check_fails_on_a_stale_file(tmp_path, monkeypatch):
     assert gen.main() == 1
 
 
+# ------------------------------------------------------------------ parameter ranges: the one table
+_C_KINDS = {0: "float", 1: "bool", 2: "int", 3: "pow2"}
+
+
+def c_param_ranges(lib) -> dict[int, tuple[float, float, str]]:
+    """ParamId -> (lo, hi, kind) as the compiled C driver checks them (every id it knows)."""
+    import ctypes
+
+    lib.sea_param_range.argtypes = [ctypes.c_uint, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
+                                    ctypes.POINTER(ctypes.c_int)]
+    out = {}
+    for pid in range(256):
+        lo, hi, kind = ctypes.c_double(), ctypes.c_double(), ctypes.c_int()
+        if lib.sea_param_range(pid, ctypes.byref(lo), ctypes.byref(hi), ctypes.byref(kind)) == 0:
+            out[pid] = (lo.value, hi.value, _C_KINDS.get(kind.value, "?"))
+    return out
+
+
+def table_ranges() -> dict[int, tuple[float, float, str]]:
+    from bench.driver.params import PARAMS, wire_ids
+
+    return {pid: (PARAMS[name].lo, PARAMS[name].hi, PARAMS[name].kind) for name, pid in wire_ids(CODEC).items()}
+
+
+def test_c_driver_ranges_equal_the_one_parameter_table():
+    """firmware/src/sea_driver.c keeps its own copy of the ranges: it must be bench/driver/params.py's, id by id."""
+    assert c_param_ranges(fw.load_lib()) == table_ranges()
+
+
+def test_c_driver_defaults_equal_the_python_drivers():
+    """Before any ParamSet the C driver holds what DriverCore holds (the tuning rule's gains included),
+    as float32."""
+    from bench.driver.core import DriverConfig
+    from bench.driver.params import PARAMS, param_value
+
+    c, py = fw.CDriverCore().cfg, DriverConfig()
+    assert {n: np.float32(param_value(c, n)) for n in PARAMS} == {n: np.float32(param_value(py, n)) for n in PARAMS}
+
+
+def test_the_range_check_sees_one_differing_bound(tmp_path, monkeypatch):
+    """A C table that differs in one bound (a broken build) or a Python table that differs is caught."""
+    import ctypes
+
+    from bench.driver import params
+
+    src = (fw.FIRMWARE / "src/sea_driver.c").read_text()
+    assert "{1.0, 1e5, K_FLOAT},             /* EPS_INV */" in src
+    broken = tmp_path / "sea_driver.c"
+    broken.write_text(src.replace("{1.0, 1e5, K_FLOAT},             /* EPS_INV */", "{1.0, 1e6, K_FLOAT}, /* EPS_INV */"))
+    lib = tmp_path / "libbroken.so"
+    subprocess.run([fw.compiler(), "-std=c99", "-O2", "-fPIC", "-shared", "-Iinclude", "-Igen", "-o", str(lib),
+                    "src/sea_clf.c", "src/sea_e2e.c", str(broken), "gen/sea_bench.c", "test/shim.c", "-lm"],
+                   cwd=fw.FIRMWARE, check=True, capture_output=True)
+    assert c_param_ranges(ctypes.CDLL(str(lib))) != table_ranges()
+    row = params.PARAMS["TAU_MAX"]
+    monkeypatch.setitem(params.PARAMS, "TAU_MAX", params.DriverParam(**{**row.__dict__, "hi": 31.0}))
+    assert c_param_ranges(fw.load_lib()) != table_ranges()
+
+
 # ------------------------------------------------------------------ controller: C (float32) == Python (float64)
 def _bound(qp: ResClfQp, th, thd, tau_d, dot, ddot) -> tuple[float, float]:
     """Float32 rounding bound of tau_qp: 64 eps32 (sum of |terms of psi0| / |psi1| + |tau_qp|), and of psi0."""
@@ -203,6 +262,22 @@ def test_lockstep_run_with_the_c_driver_matches_the_python_driver(tmp_path, name
     assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
     assert c.report.passed == py.passed
     assert m_c["torque_limit_violations"] == 0 and m_c["bad_frames"] == 0 and m_c["stale_commands"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, kind", [("step", "pd"), ("step", "pd_dob"), ("weighted_sine", "pd_dob")])
+def test_lockstep_with_the_c_driver_matches_the_python_driver_for_every_kind(tmp_path, name, kind):
+    """The baseline loops of the C driver (firmware/src/sea_clf.c sea_pd_*) against DriverCore's, as above."""
+    exe = _built("sea-driver")
+    prof = load_profile(name, [f"duration_s={LOCKSTEP_S!r}", f"controller.kind={kind}"])
+    py = simulate(prof, tmp_path / "py.mcap").report
+    c = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=tmp_path / "c.mcap", mode="lockstep",
+                                    driver_exe=exe, startup_timeout_s=60))
+    assert c.aborted is None
+    m_py, m_c = py.metrics, c.report.metrics
+    assert m_c["samples"] == m_py["samples"]
+    assert _rms_close(m_c["rms_error_nm"], m_py["rms_error_nm"]), (m_c["rms_error_nm"], m_py["rms_error_nm"])
+    assert c.report.passed == py.passed
 
 
 @pytest.mark.slow

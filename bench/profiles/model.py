@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
+from bench.control.baseline import dob_cutoff_hz, pd_gains
 from bench.profiles.signals import Signal
 from plant_emulator.models import WeightedLinkParams
 
@@ -106,6 +107,25 @@ class ControllerModel:
 
 
 @dataclass(frozen=True, slots=True)
+class PdGains:
+    """PD gains of the baseline controllers (``pd``, ``pd_dob``): on the torque error (N m per N m) and
+    on its rate (s). A null in the file is the tuning rule's value for the controller's model."""
+
+    kp: float
+    kd: float
+
+
+@dataclass(frozen=True, slots=True)
+class DobParams:
+    """The ``pd_dob`` disturbance observer's Q-filter cutoff (Hz); null: the tuning rule's value."""
+
+    cutoff_hz: float
+
+
+_NOMINAL_PD = pd_gains(_PHYS.J_kgm2, _PHYS.b_nms, _PHYS.k_nm_per_rad)
+
+
+@dataclass(frozen=True, slots=True)
 class Controller:
     eps_inv: float
     tau_max: float
@@ -115,6 +135,10 @@ class Controller:
     transport_delay_ticks: int
     Q: Optional[tuple[tuple[float, float], tuple[float, float]]]
     model: ControllerModel
+    #: ``res_clf_qp`` (the paper's controller), ``pd`` or ``pd_dob`` (:mod:`bench.control.baseline`)
+    kind: str = "res_clf_qp"
+    pd: PdGains = PdGains(*_NOMINAL_PD)
+    dob: DobParams = DobParams(dob_cutoff_hz())
 
     @property
     def eps(self) -> float:
