@@ -311,13 +311,21 @@ def costs(args) -> None:
         w = RunWriter(Path(d) / "c.mcap", codec=codec, capture=True)
         rec_us = _best_us(lambda: w.frame(1, enc_id, enc))
         w.close()
+        from bench.recording.rigcapture import RigCaptureWriter
+
+        cap = RigCaptureWriter(Path(d) / "c.rig", loop_ids=frozenset({enc_id}), size_hint=64 << 20)
+        cap_us = _best_us(lambda: cap.add(1.0, enc_id, enc))
+        commit_us = _best_us(cap.commit)
+        cap.close()
     rows = [("plant: integrate + emit one tick (RK4, encode)", _best_us(plant_tick), 5000),
             ("plant: take one motor command (E2E, decode)", _best_us(plant_take), 5000),
             ("driver: one encoder frame -> command (E2E, decode, QP, encode)", _best_us(driver_frame), 5000),
             ("any: send one frame on the bus", send_us, 5000 + 2000),
             ("any: poll the bus once (nothing queued)", recv_us, 0),
             ("bench: receive one queued frame (drain)", drain_us, 12800),
-            ("bench: record one frame (capture)", rec_us, 12800)]
+            ("bench: record one frame (capture)", rec_us, 12800),
+            ("plant: record one frame (rig capture)", cap_us, 12800),
+            ("plant: commit the rig capture (once a tick)", commit_us, 5000)]
     print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} loadavg {open('/proc/loadavg').read().split()[:3]}; "
           f"control period 200 us")
     for what, us, per_s in rows:
