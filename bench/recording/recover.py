@@ -5,7 +5,8 @@ flushed (the writer flushes a chunk every 64 kB, well under 100 ms of a 5 kHz ru
 index or footer. This reads the file record by record up to the first damaged byte and writes
 everything it could read to a new, finished file, with a ``recovered`` event saying how much. In a
 realtime run the rig records the streaming window (bench/runner/rigstream.py): its capture, left
-beside the recording (``RUN.mcap.rig``) when the bench was killed, is added after the bench's frames.
+behind when the bench was killed (:func:`bench.recording.rigcapture.rig_capture_path`), is added after
+the bench's frames, then removed.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: di
     """A realtime run's frames recorded by the rig (``<src>.rig``, see bench.recording.rigcapture) after
     the last frame the bench itself recorded: added as /can/capture and /can/raw messages. Returns how
     many frames were added."""
-    from bench.recording.rigcapture import iter_blocks, iter_control, rig_capture_path
+    from bench.recording.rigcapture import control_path, iter_blocks, iter_control, rig_capture_path
 
     rig = rig_capture_path(src)
     by_topic = {c.topic: cid[old] for old, c in channels.items()}
@@ -60,7 +61,9 @@ def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: di
                     w.add_message(raw_ch, t, b'{"id":%d,"dlc":%d,"data":"%s"}' % (fid, len(data), data.hex().encode()),
                                   t, 0)
     except (RecordingError, OSError, ValueError):  # what was added before the damage stays
-        pass
+        return n
+    for p in (rig, control_path(rig)):  # it is in the recovered file now (and it takes RAM)
+        p.unlink(missing_ok=True)
     return n
 
 

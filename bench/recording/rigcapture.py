@@ -7,7 +7,8 @@ the run; the bench itself stays asleep while the loop runs (measured: a bench th
 record ~12,800 frames/s cost the two loop processes 20-30 % of their CPU time on a 2-vCPU host).
 
 File layout (little endian), written through a shared memory map so that what the plant wrote is in
-the file even if the plant is killed (at most the frames of the tick in progress are not committed):
+the file even if the plant is killed (at most the frames of the tick in progress are not committed);
+the file lives in RAM (``/dev/shm``, see :func:`rig_capture_path`):
 
 - header (:data:`HEADER`): magic, the committed end offset, the open block's offset, the plant's last
   loop instant and the last driver heartbeat it heard (``time.monotonic_ns()``), the offset from the
@@ -26,6 +27,7 @@ recording of any length is finished in about the time it takes to copy the file.
 
 from __future__ import annotations
 
+import hashlib
 import mmap
 import os
 import struct
@@ -49,9 +51,18 @@ BLOCK_FRAMES = 512
 _GROW = 4 << 20
 
 
+#: a RAM-backed directory for the captures (Linux): no writeback, so the plant's writes never wait on
+#: the disk (measured with the capture on ext4: plant stalls of 20-30 ms, the driver's watchdog tripped)
+SHM_DIR = Path("/dev/shm")
+
+
 def rig_capture_path(recording: Path) -> Path:
     """Where the rig's capture of the run recorded to ``recording`` is kept until the bench has copied
-    it in (``bench recover`` takes it from there when the bench was killed)."""
+    it in (``bench recover`` takes it from there when the bench was killed): in :data:`SHM_DIR` under
+    a name made from the recording's absolute path, or beside the recording where there is none."""
+    if SHM_DIR.is_dir() and os.access(SHM_DIR, os.W_OK):
+        key = hashlib.sha1(str(Path(recording).resolve()).encode()).hexdigest()[:20]
+        return SHM_DIR / f"sea-bench-{key}.rig"
     return recording.with_name(recording.name + ".rig")
 
 
@@ -162,6 +173,8 @@ def read_status(path: Path) -> RigStatus | None:
     if len(raw) < HEADER.size:
         return None
     magic, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags, done_ns = HEADER.unpack(raw)
+    if magic == b"\0" * 8:  # created, its header not written yet
+        return None
     if magic != MAGIC:
         raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
     return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),

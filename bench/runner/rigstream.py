@@ -90,7 +90,10 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
         time.sleep(POLL_S)
         s._check_children()
         now = time.monotonic()
-        st = read_status(capture)
+        try:
+            st = read_status(capture)
+        except RecordingError as exc:
+            raise RunError(str(exc)) from exc
         if st is None:
             if now - t0 > ENABLE_WAIT_S:
                 raise RunError(f"the plant emulator wrote no capture ({capture})")
@@ -144,7 +147,10 @@ def plant_stopped_recording(capture: Path, s: Any) -> bool:
     child = s.children.get("plant-emulator")
     if child is None or child.proc.poll() is not None:
         return True
-    st = read_status(capture)
+    try:
+        st = read_status(capture)
+    except RecordingError:
+        return True
     return st is None or time.monotonic() - st.loop_mono_s > 0.05
 
 

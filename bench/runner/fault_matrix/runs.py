@@ -103,6 +103,21 @@ def _first_setpoint_ns(path: Path, setpoint_id: int) -> int | None:
                         if f.arbitration_id == setpoint_id:
                             return f.log_time_ns
     except Exception:  # noqa: BLE001 - a file being written: read what is there
+        pass
+    return _first_setpoint_in_rig_capture(path, setpoint_id)
+
+
+def _first_setpoint_in_rig_capture(path: Path, setpoint_id: int) -> int | None:
+    """The same in the rig's capture beside the recording (a realtime run the plant records)."""
+    from bench.recording.rigcapture import iter_blocks, rig_capture_path
+    from bench.recording.writer import unpack_capture
+
+    try:
+        for _n, _first, _last, payload in iter_blocks(rig_capture_path(path)):
+            for f in unpack_capture(payload):
+                if f.arbitration_id == setpoint_id:
+                    return f.log_time_ns
+    except Exception:  # noqa: BLE001 - not there (yet), or being written
         return None
     return None
 
