@@ -25,7 +25,7 @@ setpoint:
 # rms 0.0129 / 0.0130 / 0.0132 N m, max 0.032 / 0.032 / 0.037 N m, peak gain +0.05..0.08 dB, min gain
 # -0.10 dB. Bounds: ~35 % over the worst of them.
 # Why not <= 0.01 N m (issue 13's target): max |error| of the same loop with parts of the driver's
-# measurement replaced by the plant's exact state (tests/test_feedforward.py, test_chirp_ff_floor_*;
+# measurement replaced by the plant's exact state (tests/test_feedforward.py, test_chirp_ff_floor_decomposition;
 # "true" = the plant's spring torque, "read" = k theta from the counts, what the judge sees):
 #   exact angle and rate, tau_d extrapolated           0.0054 true (0.107 holding tau_d)
 #   exact angle, the driver's rate estimate (its lag)  0.0200
@@ -35,7 +35,8 @@ setpoint:
 # So the floor is the rate estimate of the quantised angle: a count step is a 0.086 rad/s rate spike
 # (25.7 N m/s of e_dot), tau_m chatters tick to tick by 1.07 N m rms (0.18 with exact states), and the loop moves
 # the spring up to 4 counts off. The cutoff does not help (max read 0.028..0.042 for 400..1500 Hz,
-# non-monotone with the delay). A model-based rate observer (steady-state Kalman filter on the
+# non-monotone with the delay), nor does estimating the rate of the error e = k theta - tau_d instead
+# of theta (tau_d_dot is known; 0.024..0.038 read over cutoffs and delays). A model-based rate observer (steady-state Kalman filter on the
 # controller's J, b, k and the commanded torque) reaches 0.0108 read (0.0094 when it also gives the
 # angle), but is not robust to the model: with model J x2 the max is 0.26 N m (0.030 with the shipped
 # estimator), so it is not adopted here: a choice of design, not a tuning.
