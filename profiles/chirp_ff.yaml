@@ -25,7 +25,7 @@ setpoint:
 # rms 0.0129 / 0.0130 / 0.0132 N m, max 0.032 / 0.032 / 0.037 N m, peak gain +0.05..0.08 dB, min gain
 # -0.10 dB. Bounds: ~35 % over the worst of them.
 # Why not <= 0.01 N m (issue 13's target): max |error| of the same loop with parts of the driver's
-# measurement replaced by the plant's exact state (tests/test_feedforward.py, test_chirp_ff_floor_decomposition;
+# measurement replaced by the plant's exact state (tests/test_chirp_ff_floor.py;
 # "true" = the plant's spring torque, "read" = k theta from the counts, what the judge sees):
 #   exact angle and rate, tau_d extrapolated           0.0054 true (0.107 holding tau_d)
 #   exact angle, the driver's rate estimate (its lag)  0.0200
