@@ -578,6 +578,10 @@ class Codec:
             return f"value {v!r}{unit} is below the minimum {sg.minimum}{unit}"
         if sg.maximum is not None and v > sg.maximum + tol:
             return f"value {v!r}{unit} is above the maximum {sg.maximum}{unit}"
+        raw = round((v - sg.offset) / sg.scale)
+        if not sg.raw_min <= raw <= sg.raw_max:  # a signal the DBC gives no range: its raw field's
+            return (f"value {v!r}{unit} is outside the {sg.length}-bit raw range "
+                    f"[{sg.raw_min}, {sg.raw_max}]")
         return None
 
     # ------------------------------------------------------------------ E2E
