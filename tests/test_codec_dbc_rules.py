@@ -240,3 +240,66 @@ def test_json_schema_of_the_shipped_setpoint():
     assert p["AliveCounter"]["type"] == "integer" and p["TauDDdot"]["type"] == "integer"
     with pytest.raises(ProtocolError, match="unknown message 'Nope'"):
         c.json_schema("Nope")
+
+
+# ------------------------------------------------------------------ where the DBC is found
+def test_dbc_lookup_order_env_then_shipped_then_cwd_and_its_parents(tmp_path, monkeypatch):
+    import bench.protocol.codec as codec_mod
+
+    shipped = tmp_path / "pkg" / "dbc"
+    tree = tmp_path / "a" / "b" / "c"
+    tree.mkdir(parents=True)
+    monkeypatch.setattr(codec_mod, "shipped_dir", lambda name: tmp_path / "pkg" / name)
+    monkeypatch.delenv("SEA_BENCH_DBC", raising=False)
+    monkeypatch.chdir(tree)
+    with pytest.raises(ProtocolError) as err:
+        codec_mod.default_dbc_path()
+    msg = str(err.value)
+    assert msg.startswith("protocol DBC sea_bench.dbc not found: set $SEA_BENCH_DBC or pass a path; looked in ")
+    assert msg.endswith(", ...")
+    assert msg.count(", ") == 4 and str(shipped) in msg and str(tree.resolve() / "dbc") in msg
+    for where in (tmp_path / "a" / "dbc", tree / "dbc"):  # a parent, then the cwd itself (nearer wins)
+        where.mkdir()
+        (where / "sea_bench.dbc").write_text("x")
+        assert codec_mod.default_dbc_path() == where.resolve() / "sea_bench.dbc"
+    shipped.mkdir(parents=True)
+    (shipped / "sea_bench.dbc").write_text("x")
+    assert codec_mod.default_dbc_path() == shipped / "sea_bench.dbc"
+    (shipped / "sea_bench.dbc").unlink()
+    (shipped / "sea_bench.dbc").mkdir()  # not a file: skipped
+    assert codec_mod.default_dbc_path() == tree.resolve() / "dbc" / "sea_bench.dbc"
+    monkeypatch.setenv("SEA_BENCH_DBC", str(tmp_path / "elsewhere.dbc"))
+    assert codec_mod.default_dbc_path() == tmp_path / "elsewhere.dbc"  # taken as given, even if absent
+    monkeypatch.setenv("SEA_BENCH_DBC", "")
+    assert codec_mod.default_dbc_path() == tree.resolve() / "dbc" / "sea_bench.dbc"  # empty: unset
+
+
+# ------------------------------------------------------------------ IDs at the ends of the 11-bit range
+_ENDS = ('BO_ 1 Zero: 8 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" B\n\n'
+         'BO_ 2033 Top: 8 A\n SG_ Y : 0|8@1+ (1,0) [0|255] "" B\n\n')
+
+
+def test_message_classes_0_and_0x7f_decode_for_every_node():
+    c = Codec.from_string(dbc(messages=_PLAIN + _PROT + _ENDS))
+    assert c.identify(0x000) == ("Zero", 0) and c.identify(0x7FF) == ("Top", 15)
+    assert c.decode(0x000, bytes((42,)) + bytes(7)) == ("Zero", 0, {"X": 42})
+    assert c.decode(0x7FF, bytes((43,)) + bytes(7)) == ("Top", 15, {"Y": 43})
+    for fid in (-1, 0x800):
+        with pytest.raises(ProtocolError, match="not a standard 11-bit arbitration id"):
+            c.decode(fid, bytes(8))
+
+
+def test_field_reader_takes_only_unsigned_unscaled_integers():
+    fields = ('BO_ 81 Fields: 8 A\n SG_ Half : 0|8@1+ (0.5,0) [0|127.5] "" B\n'
+              ' SG_ Shift : 8|8@1+ (1,5) [5|260] "" B\n SG_ Raw : 16|8@1+ (1,0) [0|255] "" B\n'
+              ' SG_ UF : 24|32@1+ (1,0) [0|0] "" B\n\n')
+    c = Codec.from_string(dbc(messages=_PLAIN + _PROT + fields, vals=_VALS + "SIG_VALTYPE_ 81 UF : 1;\n"))
+    assert c.field_reader("Fields", "Raw")(bytes((1, 2, 200, 4, 5, 6, 7, 8))) == 200
+    for name in ("Half", "Shift", "UF"):
+        with pytest.raises(ProtocolError, match=f"Fields.{name}: field_reader is for unsigned integer signals"):
+            c.field_reader("Fields", name)
+
+
+def test_overlapping_signals_are_refused_strictly():
+    overlap = 'BO_ 97 Over: 8 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" B\n SG_ Y : 4|8@1+ (1,0) [0|255] "" B\n\n'
+    _refused(dbc(messages=_PLAIN + _PROT + overlap), r"protocol DBC broken\.dbc cannot be loaded: .*[Oo]verlap")

@@ -63,6 +63,7 @@ _MAX_STD_ID = 0x7FF
 _FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 _CRC_SIGNAL = "CRC"
 _COUNTER_SIGNAL = "AliveCounter"
+_E2E_SIGNALS = frozenset((_CRC_SIGNAL, _COUNTER_SIGNAL))
 
 
 class Decoded(NamedTuple):
@@ -454,8 +455,9 @@ class Codec:
             fid = spec.frame_id_for(self._node(spec, node_id))
         try:
             x = enc(signals)
-        except Exception:
-            raise self._diagnose(spec, signals) from None
+        except Exception:  # without counter= a protected message takes AliveCounter (and CRC) as signals
+            allow = _E2E_SIGNALS if counter is None and spec.e2e_data_id is not None else frozenset()
+            raise self._diagnose(spec, signals, allow=allow) from None
         extra = len(signals) - n_enc
         if spec.e2e_data_id is None:
             if extra:
@@ -465,7 +467,7 @@ class Codec:
         given_crc = None
         allow: frozenset[str] = frozenset()
         if counter is None:
-            allow = frozenset((_CRC_SIGNAL, _COUNTER_SIGNAL))
+            allow = _E2E_SIGNALS
             if _COUNTER_SIGNAL not in signals:
                 raise ProtocolError(f"{name} ({fid:#05x}): E2E protected; pass counter= or an "
                                     f"{_COUNTER_SIGNAL} signal")
