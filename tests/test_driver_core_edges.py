@@ -1,0 +1,336 @@
+"""DriverCore at its edges, frames in and frames out: the rate estimate it feeds the controller, the
+command's flags and node, the watchdogs at their exact timeouts, staleness of queued frames, sequence
+jumps, lockstep release, the realtime extrapolation cap, Q parameters, shutdown, and what it counts.
+
+(Main behaviour: tests/test_driver_core.py, tests/test_safety_rules.py, tests/test_feedforward.py.
+These pin the edges mutation testing found unchecked: docs/mutation.md.)"""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
+from bench.driver.core import DISABLED, ENABLED, FAULT, FRESH_SLACK_S, DriverConfig, DriverCore
+from bench.protocol import Codec, frames
+from test_driver_core import CPR, DT, Bench, command_of, counts_for, enabled_bench, no_command
+
+CODEC = Codec.load()
+ID_TEL = CODEC.frame_id("DriverTelemetry", 1)
+ID_HB = CODEC.frame_id("Heartbeat", 1)
+
+
+def qp(cfg: DriverConfig = DriverConfig(), q=None) -> ResClfQp:
+    return ResClfQp(J=cfg.J_kgm2, b=cfg.b_nms, k=cfg.k_nm_per_rad, eps=1.0 / cfg.eps_inv, tau_max=cfg.tau_max, Q=q)
+
+
+def theta_of(theta: float) -> float:
+    """The deflection the driver reads for a commanded one (encoder quantisation)."""
+    return theta_delta_from_counts(*counts_for(theta), CPR)
+
+
+def telemetry(out) -> frames.DriverTelemetryFrame:
+    tel = [d for fid, d in out if fid == ID_TEL]
+    assert len(tel) == 1, out
+    return frames.parse_driver_telemetry(CODEC, tel[0])
+
+
+# ------------------------------------------------------------------ what the controller is fed
+def test_command_follows_the_rate_estimate_of_the_measured_deflection():
+    b = enabled_bench(tau_d=1.0)  # answered one encoder frame at theta 0
+    est = RateEstimator(DT, b.d.cfg.rate_cutoff_hz)
+    est.update(theta_of(0.0))
+    for n, th in enumerate((0.001, 0.003, 0.004, 0.004), start=1):
+        theta = theta_of(th)
+        got = command_of(b.enc(n * DT, theta=th)).tau_m_nm
+        want = qp().solve(theta, est.update(theta), 1.0).tau_m
+        assert got == pytest.approx(want, abs=1e-3)
+
+
+def test_lost_encoder_frames_advance_the_rate_estimate_by_the_real_interval():
+    b = enabled_bench(tau_d=1.0)
+    est = RateEstimator(DT, b.d.cfg.rate_cutoff_hz)
+    est.update(theta_of(0.0))
+    b.seq += 2  # ticks 1 and 2 never arrive: this frame is tick 3
+    theta = theta_of(0.002)
+    got = command_of(b.enc(3 * DT, theta=0.002)).tau_m_nm
+    one_step = RateEstimator(DT, b.d.cfg.rate_cutoff_hz)
+    one_step.update(theta_of(0.0))
+    assert got == pytest.approx(qp().solve(theta, est.update(theta, steps=3), 1.0).tau_m, abs=1e-3)
+    assert got != pytest.approx(qp().solve(theta, one_step.update(theta), 1.0).tau_m, abs=1e-3)
+
+
+def test_without_a_setpoint_the_command_is_zero_and_not_active_but_telemetry_is_the_real_clf():
+    cfg = DriverConfig(telemetry_decimation=1)
+    b = Bench(cfg)
+    theta = theta_of(0.01)  # 3 N m of spring torque against no setpoint
+    out = b.enc(0.0, theta=0.01)
+    cmd, tel = command_of(out), telemetry(out)
+    assert (cmd.tau_m_nm, cmd.active, cmd.saturated, cmd.enabled) == (0.0, False, False, False)
+    assert tel.v == pytest.approx(qp(cfg).solve(theta, 0.0, 0.0, 0.0).V, rel=1e-6)
+    assert tel.tau_s_nm == pytest.approx(300.0 * theta, abs=5e-4)
+
+
+def test_telemetry_v_is_the_clf_value_and_tau_s_is_clipped_to_the_frame():
+    cfg = DriverConfig(telemetry_decimation=1)
+    b = enabled_bench(tau_d=1.0, config=cfg)
+    theta = theta_of(0.2)  # 60 N m of spring torque: beyond the TauS field
+    out = b.enc(DT, theta=0.2)
+    tel = telemetry(out)
+    est = RateEstimator(DT)
+    est.update(theta_of(0.0))
+    assert tel.v == pytest.approx(qp(cfg).solve(theta, est.update(theta), 1.0).V, rel=1e-6)
+    assert tel.tau_s_nm == pytest.approx(32.767)
+    assert telemetry(b.enc(2 * DT, theta=-0.2)).tau_s_nm == pytest.approx(-32.768)
+
+
+def test_active_and_saturated_flags_travel_in_the_command_both_ways():
+    b = enabled_bench(tau_d=25.0)
+    cmd = command_of(b.enc(DT))
+    assert cmd.active and cmd.saturated and cmd.tau_m_nm == pytest.approx(30.0)
+    b = enabled_bench(tau_d=-25.0)
+    cmd = command_of(b.enc(DT))
+    assert cmd.active and cmd.saturated and cmd.tau_m_nm == pytest.approx(-30.0)
+
+
+def test_a_driver_of_another_node_answers_on_its_own_ids():
+    cfg = DriverConfig(node_id=3, telemetry_decimation=1)
+    d = DriverCore(CODEC, cfg)
+    out = d.on_frame(*frames.encoder_feedback(CODEC, 0, 0, 0, 0, node_id=3), 0.0)
+    assert sorted(fid for fid, _ in out) == sorted([CODEC.frame_id("MotorCommand", 3), CODEC.frame_id("DriverTelemetry", 3)])
+    assert d.on_frame(*frames.encoder_feedback(CODEC, 1, 0, 0, 1, node_id=1), 0.0) == []
+    assert d.foreign_frames == 1
+
+
+# ------------------------------------------------------------------ watchdogs at their timeouts
+def test_setpoint_exactly_at_its_timeout_is_still_fresh():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(encoder_timeout_s=1.0))  # setpoint at t = 0
+    limit = b.d.cfg.setpoint_timeout_s + FRESH_SLACK_S
+    b.d.poll(limit)
+    assert b.d.state == ENABLED
+    b.d.poll(limit + 1e-6)
+    assert (b.d.state, b.d.fault_code) == (FAULT, "SETPOINT_TIMEOUT")
+
+
+@pytest.mark.parametrize("late", [0.0, FRESH_SLACK_S])
+def test_encoder_exactly_at_its_timeout_is_still_fresh(late):
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(setpoint_timeout_s=1.0))
+    t = b.d.cfg.encoder_timeout_s + late
+    b.d.poll(t)
+    assert b.d.state == ENABLED
+    b.d.poll(b.d.cfg.encoder_timeout_s + FRESH_SLACK_S + 1e-6)
+    assert (b.d.state, b.d.fault_code) == (FAULT, "ENCODER_TIMEOUT")
+
+
+def test_fault_is_recorded_once_with_its_time_code_and_previous_state():
+    b = enabled_bench(tau_d=1.0)
+    t = 0.01
+    b.d.poll(t)
+    assert b.d.events[-1] == (t, "fault", {"code": "SETPOINT_TIMEOUT", "previous": ENABLED})
+    n = len(b.d.events)
+    b.ctl(0.02, "ESTOP")  # already in FAULT: the code changes, no second fault event
+    assert b.d.fault_code == "ESTOP" and len(b.d.events) == n
+    assert [e for e in b.d.events if e[1] == "fault"] == [(t, "fault", {"code": "SETPOINT_TIMEOUT", "previous": ENABLED})]
+
+
+def test_a_valid_setpoint_after_an_invalid_one_makes_the_fault_a_timeout():
+    for invalid_t, valid_t, code in ((0.001, 0.002, "SETPOINT_TIMEOUT"), (0.002, 0.002, "SETPOINT_TIMEOUT"),
+                                     (0.003, 0.002, "SETPOINT_INVALID")):
+        b = enabled_bench(tau_d=1.0)
+        b.sp(min(invalid_t, valid_t), 31.0 if invalid_t <= valid_t else 1.0)
+        b.sp(max(invalid_t, valid_t), 1.0 if invalid_t <= valid_t else 31.0)
+        b.d.poll(0.1)
+        assert b.d.fault_code == code, (invalid_t, valid_t)
+
+
+# ------------------------------------------------------------------ frames that waited too long
+def test_an_encoder_frame_queued_beyond_its_timeout_is_not_used():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(setpoint_timeout_s=1.0, encoder_timeout_s=0.01))
+    before = b.d.rejected_frames
+    assert no_command(b.send(b.enc_frame(), 0.005, received_s=0.005 - 0.011))
+    assert b.d.rejected_frames == before + 1
+    assert command_of(b.send(b.enc_frame(), 0.006, received_s=0.0059)).enabled  # fresh again
+
+
+def test_a_setpoint_queued_beyond_its_timeout_is_not_used():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(setpoint_timeout_s=0.01))
+    b.send(b.sp_frame(5.0), 0.005, received_s=0.005 - 0.011)
+    cmd = command_of(b.enc(DT))
+    assert cmd.tau_m_nm == pytest.approx(command_of(enabled_bench(tau_d=1.0).enc(DT)).tau_m_nm, abs=1e-9)
+
+
+def test_late_cycles_count_frames_processed_more_than_a_period_after_receipt():
+    b = enabled_bench(tau_d=1.0)
+    b.send(b.enc_frame(), 1 * DT, received_s=0.0)  # exactly one period: on time
+    assert b.d.late_cycles == 0
+    b.send(b.enc_frame(), 2 * DT + 1.5 * DT, received_s=2 * DT)
+    b.send(b.enc_frame(), 3 * DT + 1.5 * DT, received_s=3 * DT)
+    assert b.d.late_cycles == 2
+
+
+# ------------------------------------------------------------------ tick sequence
+def test_encoder_seq_half_the_sequence_space_ahead_is_taken_as_old():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(setpoint_timeout_s=1.0, encoder_timeout_s=1.0))
+    last = b.seq - 1  # the tick answered last
+    assert no_command(b.send(b.enc_frame(seq=(last + 0x8000) & 0xFFFF), DT))
+    assert b.d.bad_sequence == 1
+    assert command_of(b.send(b.enc_frame(seq=(last + 0x7FFF) & 0xFFFF), 2 * DT)).echo_seq == (last + 0x7FFF) & 0xFFFF
+
+
+# ------------------------------------------------------------------ no session
+def test_setpoints_and_params_without_a_session_are_refused_and_counted():
+    b = Bench(open_session=False)
+    assert b.sp(0.0, 1.0) == [] and b.sp(0.0, 1.0) == []
+    assert b.d.control_rejected == 2
+    ack = b.param(0.0, "EPS_INV", 800.0)
+    assert ack.result == "BAD_FRAME" and b.d.cfg.eps_inv == 900.0 and b.d.param_rejected == 1
+
+
+def test_a_short_param_frame_is_refused_without_an_answer():
+    b = Bench()
+    fid, data = b.par_frame("EPS_INV", 800.0)
+    assert b.d.on_frame(fid, data[:7], 0.0) == []
+    assert b.d.param_rejected == 1
+    assert b.param(0.0, "EPS_INV", 800.0).result == "OK"  # the next genuine frame is taken
+
+
+# ------------------------------------------------------------------ setpoint edges
+def test_a_setpoint_of_exactly_tau_max_is_used_and_one_above_is_counted_once():
+    b = enabled_bench(tau_d=30.0)
+    assert command_of(b.enc(DT)).tau_m_nm == pytest.approx(30.0)
+    b.sp(DT, 30.001)
+    assert b.d.invalid_setpoints == 1
+
+
+def test_lockstep_period_1_answers_each_tick_after_its_own_setpoint():
+    b = Bench()
+    b.param(0.0, "LOCKSTEP_PERIOD", 1.0)
+    b.ctl(0.0, "ENABLE")
+    for n in range(4):
+        assert b.enc(n * DT) == []
+        assert command_of(b.sp(n * DT, 1.0 + n)).echo_seq == n
+
+
+def test_lockstep_after_lost_ticks_waits_for_the_setpoint_of_the_tick_it_holds():
+    b = Bench()
+    b.param(0.0, "LOCKSTEP_PERIOD", 5.0)
+    b.ctl(0.0, "ENABLE")
+    b.sp(0.0, 1.0)
+    for n in range(5):
+        command_of(b.enc(n * DT))
+    b.seq += 5  # ticks 5..9 lost: this frame is tick 10, period 2
+    assert b.enc(10 * DT) == []
+    assert b.sp(10 * DT, 2.0) == []  # setpoint 1: not the one tick 10 needs
+    assert command_of(b.sp(10 * DT, 3.0)).echo_seq == 10
+
+
+def test_lockstep_releases_held_ticks_period_after_period_with_their_own_rate():
+    cfg = DriverConfig(lockstep_period_ticks=2, feedforward=False)
+    b = Bench(cfg)
+    b.ctl(0.0, "ENABLE")
+    est = RateEstimator(DT)
+    for n in range(8):
+        th = 0.001 * n
+        theta = theta_of(th)
+        rate = est.update(theta)
+        out = b.enc(n * DT, theta=th)
+        if n % 2 == 0:
+            assert out == []
+            out = b.sp(n * DT, 1.0)
+        assert command_of(out).tau_m_nm == pytest.approx(qp(cfg).solve(theta, rate, 1.0).tau_m, abs=1e-3)
+
+
+def _ff_feed(first_sp_tick: int, second_sp_tick: int, n_ticks: int) -> list[float]:
+    """Realtime feedforward driver (no lockstep): setpoint 1 at ``first_sp_tick``, 2 at ``second_sp_tick``."""
+    b = Bench(DriverConfig(feedforward=True, setpoint_timeout_s=1.0, encoder_timeout_s=1.0))
+    b.enc(0.0)
+    b.ctl(0.0, "ENABLE")
+    out = []
+    for n in range(1, n_ticks):
+        if n in (first_sp_tick, second_sp_tick):
+            b.sp(n * DT, 1.0, 10.0, 1000.0)
+        cmd = b.enc(n * DT)
+        out.append(command_of(cmd).tau_m_nm if n >= first_sp_tick else None)
+    return out
+
+
+def _ff_expected(age: int) -> float:
+    s = age * DT
+    return round(qp().solve(0.0, 0.0, 1.0 + s * (10.0 + 0.5 * s * 1000.0), 10.0 + s * 1000.0, 1000.0).tau_m, 3)
+
+
+def test_realtime_extrapolation_waits_for_a_second_setpoint_even_when_the_first_comes_late():
+    got = _ff_feed(3, 100, 9)[2:]  # the first setpoint at tick 3, no second one
+    assert got == pytest.approx([_ff_expected(0)] * len(got), abs=1e-9)
+
+
+def test_realtime_extrapolation_is_capped_at_the_interval_between_the_last_two_setpoints():
+    got = _ff_feed(2, 7, 16)[6:]  # setpoints at ticks 2 and 7: interval 5; then the stream stalls
+    assert got == pytest.approx([_ff_expected(a) for a in (0, 1, 2, 3, 4, 5, 5, 5, 5)], abs=1e-9)
+
+
+def test_two_setpoints_in_one_tick_give_no_extrapolation():
+    b = Bench(DriverConfig(feedforward=True, setpoint_timeout_s=1.0, encoder_timeout_s=1.0))
+    b.enc(0.0)
+    b.ctl(0.0, "ENABLE")
+    b.enc(DT)
+    b.sp(2 * DT, 1.0, 10.0, 1000.0)
+    b.sp(2 * DT, 1.0, 10.0, 1000.0)
+    got = [command_of(b.enc(n * DT)).tau_m_nm for n in range(2, 6)]
+    assert got == pytest.approx([_ff_expected(0)] * 4, abs=1e-9)
+
+
+# ------------------------------------------------------------------ parameters
+def test_q_parameters_change_the_controller_and_are_echoed():
+    b = Bench()
+    for name, v in (("Q11", 2.0), ("Q12", 0.5), ("Q22", 3.0)):
+        ack = b.param(0.0, name, v)
+        assert (ack.result, ack.value) == ("OK", v)
+    assert b.d.cfg.Q == (2.0, 0.5, 3.0)
+    b.sp(0.0, 2.0)
+    b.enc(0.0)
+    b.ctl(0.0, "ENABLE")
+    theta = theta_of(0.002)
+    got = command_of(b.enc(DT, theta=0.002)).tau_m_nm
+    est = RateEstimator(DT)
+    est.update(0.0)
+    want = qp(q=[[2.0, 0.5], [0.5, 3.0]]).solve(theta, est.update(theta), 2.0).tau_m
+    assert got == pytest.approx(want, abs=1e-3)
+    ident = RateEstimator(DT)
+    ident.update(0.0)
+    assert got != pytest.approx(qp().solve(theta, ident.update(theta), 2.0).tau_m, abs=1e-3)
+
+
+def test_a_q_that_is_not_positive_definite_is_refused_and_the_old_one_kept():
+    b = Bench()
+    ack = b.param(0.0, "Q12", 2.0)  # with Q11 = Q22 = 1: not positive definite
+    assert (ack.result, ack.value) == ("OUT_OF_RANGE", 0.0)
+    assert b.d.cfg.Q == (1.0, 0.0, 1.0)
+    assert b.param(0.0, "EPS_INV", 800.0).result == "OK"  # the driver still takes parameters
+    b.sp(0.0, 1.0)
+    b.ctl(0.0, "ENABLE")
+    assert command_of(b.enc(0.0)).enabled
+
+
+# ------------------------------------------------------------------ shutdown
+def test_shutdown_leaves_enabled_forgets_the_setpoint_and_says_so():
+    b = enabled_bench(tau_d=5.0)
+    out = b.d.shutdown(0.5)
+    assert [fid for fid, _ in out] == [ID_HB]
+    assert frames.parse_heartbeat(CODEC, out[0][1]).state == DISABLED
+    assert b.d.state == DISABLED and b.d.events[-1] == (0.5, "disabled", {"reason": "shutdown"})
+    cmd = command_of(b.enc(0.5))
+    assert (cmd.tau_m_nm, cmd.enabled) == (0.0, False)
+    b.ctl(0.5, "ENABLE")  # re-enabled with no fresh setpoint: the old 5 N m is not resumed
+    assert command_of(b.enc(0.5 + DT)).tau_m_nm == 0.0
+
+
+@pytest.mark.parametrize("state", [DISABLED, FAULT])
+def test_shutdown_keeps_a_disabled_or_faulted_driver_as_it_is(state):
+    b = Bench()
+    if state == FAULT:
+        b.ctl(0.0, "ESTOP")
+    n = len(b.d.events)
+    out = b.d.shutdown(0.1)
+    hb = frames.parse_heartbeat(CODEC, out[0][1])
+    assert hb.state == state and b.d.state == state and len(b.d.events) == n
+    assert b.d.poll(0.1 + b.d.cfg.heartbeat_period_s - 1e-6) == []  # the shutdown heartbeat was the last
