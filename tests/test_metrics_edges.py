@@ -1,0 +1,258 @@
+"""The judge's metrics at their edges, on series made by hand: empty and NaN inputs, band and window
+boundaries, which samples each metric reads, and each metric's exact value where it is simple enough
+to derive here.
+
+(Main behaviour: tests/test_report.py. These pin the edges mutation testing found unchecked:
+docs/mutation.md.)"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.profiles import Chirp, Step
+from bench.report.metrics import (chirp_metrics, compute_metrics, setpoint_metrics, step_effort_metrics,
+                                  step_metrics, tracking_gain)
+from bench.report.series import RunSeries
+
+Z = np.zeros(0)
+
+
+def series(t, tau_d, tau_s, tau_m=None, saturated=None, truth=None, sp_index=None, sp_values=None) -> RunSeries:
+    t = np.asarray(t, float)
+    n = t.size
+    tau_m = np.zeros(n) if tau_m is None else np.asarray(tau_m, float)
+    sat = np.zeros(n, bool) if saturated is None else np.asarray(saturated, bool)
+    tt, ts, td = (Z, Z, Z) if truth is None else (np.asarray(x, float) for x in truth)
+    return RunSeries(t_s=t, tau_d_nm=np.asarray(tau_d, float), tau_s_nm=np.asarray(tau_s, float), tau_m_nm=tau_m,
+                     active=np.zeros(n, bool), saturated=sat, truth_t_s=tt, truth_tau_s_nm=ts, truth_tau_d_nm=td,
+                     truth_tau_ext_nm=np.zeros(tt.size), telemetry_t_s=Z, telemetry_tau_s_nm=Z, telemetry_v=Z,
+                     commands_without_encoder=0, source="encoders",
+                     setpoint_index=None if sp_index is None else np.asarray(sp_index, np.int64),
+                     setpoint_tau_d_nm=None if sp_values is None else np.asarray(sp_values, float))
+
+
+CHIRP = Chirp(amplitude_nm=2.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=0.0, method="logarithmic")
+FS = 1000.0
+
+
+def chirp_run(gain: float = 1.0, n: int = 4000):
+    t = np.arange(n) / FS
+    u = np.asarray(CHIRP.evaluate(t)[0], float)
+    return t, u, gain * u
+
+
+# ------------------------------------------------------------------ error statistics
+def test_error_metrics_of_a_run_without_samples_are_nan():
+    m = compute_metrics(series([0.0, 1.0], [math.nan, math.nan], [1.0, 2.0]), None)
+    assert m["samples"] == 0 and math.isnan(m["rms_error_nm"]) and math.isnan(m["max_error_nm"])
+    assert "p95_error_nm" not in m
+
+
+def test_true_error_metrics_read_the_truth_series_and_have_no_p95():
+    m = compute_metrics(series([0, 1], [0, 0], [0, 0], truth=([0, 1], [0.5, -1.5], [0.0, 0.5])), None)
+    assert m["max_true_error_nm"] == pytest.approx(2.0)
+    assert m["rms_true_error_nm"] == pytest.approx(math.sqrt((0.25 + 4.0) / 2))
+    assert "p95_true_error_nm" not in m and "fraction_below_0p1_true_nm" not in m
+    assert "max_true_error_nm" not in compute_metrics(series([0, 1], [0, 0], [0, 0]), None)
+
+
+def test_infinite_errors_are_left_out_of_the_statistics():
+    m = compute_metrics(series([0, 1, 2], [0.0, 0.0, 0.0], [0.5, math.inf, -0.25]), None)
+    assert m["max_error_nm"] == pytest.approx(0.5) and m["samples"] == 3
+
+
+# ------------------------------------------------------------------ steps
+T = np.round(np.arange(11) * 0.1, 10)
+
+
+def test_step_of_zero_amplitude_or_without_samples_after_it_has_no_metrics():
+    for m in (step_metrics(T, T, 0.2, 5.0, 5.0), step_metrics(T, T, 2.0, 0.0, 10.0)):
+        assert math.isnan(m["settling_time_s"]) and math.isnan(m["overshoot_pct"])
+
+
+def test_step_band_is_two_percent_inclusive():
+    y = np.where(T >= 0.2, 10.0, 0.0)
+    y[5] = 10.2  # exactly on the band's edge: inside
+    assert step_metrics(T, y, 0.2, 0.0, 10.0)["settling_time_s"] == 0.0
+    y[5] = 10.2 + 1e-9
+    assert step_metrics(T, y, 0.2, 0.0, 10.0)["settling_time_s"] == pytest.approx(0.4)
+
+
+def test_step_settling_from_an_offset_start_and_overshoot_of_a_step_down():
+    y = np.array([4.0, 4.0, 4.0, 7.0, 6.2, 5.9, 6.0, 6.0, 6.0, 6.0, 6.0])  # 4 -> 6 N m at 0.2
+    m = step_metrics(T, y, 0.2, 4.0, 6.0)
+    assert m["settling_time_s"] == pytest.approx(0.4) and m["overshoot_pct"] == pytest.approx(50.0)
+    m = step_metrics(T, 10.0 - y, 0.2, 6.0, 4.0)
+    assert m["settling_time_s"] == pytest.approx(0.4) and m["overshoot_pct"] == pytest.approx(50.0)
+
+
+def test_step_samples_before_the_step_are_not_judged():
+    y = np.where(T >= 0.3, 10.0, 0.0)
+    y[0] = 50.0  # before the step: no overshoot, no late settling
+    assert step_metrics(T, y, 0.3, 0.0, 10.0) == {"settling_time_s": 0.0, "overshoot_pct": 0.0}
+
+
+def test_step_effort_windows_split_at_settling():
+    t = np.round(np.arange(10) * 0.1, 10)
+    tau_m = np.array([0.0, 0.0, 5.0, 1.0, 3.0, 1.0, 3.0, math.nan, 3.0, 3.0])
+    m = step_effort_metrics(t, tau_m, 0.0, 0.3)  # transient [0, 0.3): 0, 0, 5; steady from 0.3
+    assert m["zero_effort_transient_fraction"] == pytest.approx(2 / 3)
+    assert m["tau_m_chatter_rms_nm"] == pytest.approx(float(np.std([1.0, 3.0, 1.0, 3.0, 3.0, 3.0])))
+    m = step_effort_metrics(t, tau_m, 0.0, 0.0)  # settled at once: no transient
+    assert math.isnan(m["zero_effort_transient_fraction"])
+    m = step_effort_metrics(t, tau_m, 0.0, 0.8)  # two steady samples: 3, 3 (nan is not a command)
+    assert m["tau_m_chatter_rms_nm"] == 0.0 and m["zero_effort_transient_fraction"] == pytest.approx(2 / 7)
+    m = step_effort_metrics(t, tau_m, 0.0, 0.9)  # one steady sample only: no chatter figure
+    assert math.isnan(m["tau_m_chatter_rms_nm"])
+    m = step_effort_metrics(t, tau_m, 0.0, math.nan)
+    assert math.isnan(m["tau_m_chatter_rms_nm"]) and math.isnan(m["zero_effort_transient_fraction"])
+
+
+def test_step_profile_counts_effort_from_the_step_and_saturation_where_commanded():
+    t = np.round(np.arange(6) * 0.1, 10)
+    y = np.array([0.0, 0.0, 10.0, 10.0, 10.0, 10.0])
+    tau_m = [0.0, 0.0, 30.0, 0.0, math.nan, 1.0]
+    m = compute_metrics(series(t, np.where(t >= 0.2, 10.0, 0.0), y, tau_m, [1, 0, 1, 0, 0, 1]),
+                        Step(amplitude_nm=10.0, t0_s=0.2, offset_nm=0.0))
+    assert m["zero_effort_fraction"] == pytest.approx(1 / 3)  # from 0.2: 30, 0, 1 (nan not commanded)
+    assert m["saturated_fraction"] == pytest.approx(3 / 5) and m["ticks_without_command"] == 1
+    assert m["settling_time_s"] == 0.0
+
+
+def test_step_with_an_offset_judges_the_step_from_the_offset():
+    t = np.round(np.arange(6) * 0.1, 10)
+    y = np.array([2.0, 2.0, 12.5, 12.0, 12.0, 12.0])
+    m = compute_metrics(series(t, np.where(t >= 0.2, 12.0, 2.0), y), Step(amplitude_nm=10.0, t0_s=0.2, offset_nm=2.0))
+    assert m["overshoot_pct"] == pytest.approx(5.0) and m["settling_time_s"] == pytest.approx(0.1)
+
+
+def test_without_a_signal_effort_is_counted_from_the_start():
+    m = compute_metrics(series([0, 1, 2, 3], [0, 0, 0, 0], [0, 0, 0, 0], [0.0, 1.0, 0.0, 0.0]), None)
+    assert m["zero_effort_fraction"] == pytest.approx(3 / 4)
+    assert "bandwidth_hz" not in m and "settling_time_s" not in m
+
+
+def test_no_commands_at_all_gives_nan_effort_and_saturation():
+    m = compute_metrics(series([0, 1], [0, 0], [0, 0], [math.nan, math.nan]), None)
+    assert math.isnan(m["zero_effort_fraction"]) and math.isnan(m["saturated_fraction"])
+    assert m["ticks_without_command"] == 2
+
+
+# ------------------------------------------------------------------ frequency response
+def test_tracking_gain_of_a_pure_gain_is_that_gain_in_every_band():
+    t, u, y = chirp_run(0.5)
+    fc, h = tracking_gain(t, u, y, 0.5, 20.0)
+    edges = np.geomspace(0.5, 20.0, 25)
+    centres = np.sqrt(edges[:-1] * edges[1:])
+    assert 16 < fc.size <= 24 and np.all(np.isin(np.round(fc, 9), np.round(centres, 9)))
+    assert fc[-1] == pytest.approx(centres[-1])  # the top band is always there
+    assert np.allclose(h, 0.5, atol=1e-9)
+
+
+def test_tracking_gain_skips_bands_narrower_than_the_resolution():
+    t, u, y = chirp_run()
+    n4 = tracking_gain(t, u, y, 0.5, 20.0)[0].size
+    t, u, y = chirp_run(n=1000)  # 1 s: 1 Hz resolution, more of the low bands hold no frequency bin
+    fc, _h = tracking_gain(t, u, y, 0.5, 20.0)
+    assert 0 < fc.size < n4 and fc[0] > 0.9
+
+
+def test_tracking_gain_needs_one_percent_of_the_reference_energy_in_a_band():
+    t, u, y = chirp_run()
+    for scale, excited in ((0.1 * 1.0001, True), (0.1 * 0.999, False)):  # energy ratio = scale^2
+        _fc, h = tracking_gain(t, scale * u, scale * y, 0.5, 20.0, u_ref=u)
+        assert bool(np.isfinite(h).all()) is excited and bool(np.isnan(h).all()) is not excited
+    _fc, h = tracking_gain(t, 0 * u, y, 0.5, 20.0)  # no input at all: no gain either
+    assert np.isnan(h).all()
+
+
+def test_chirp_metrics_of_a_pure_gain():
+    t, u, y = chirp_run(0.8)
+    m = chirp_metrics(t, u, y, CHIRP)
+    assert m["gain_max_db"] == pytest.approx(20 * math.log10(0.8)) == pytest.approx(m["gain_min_db"])
+    assert m["bandwidth_hz"] == 20.0 and m["bandwidth_lower_bound"] is True
+    assert m["phase_lag_top_deg"] == pytest.approx(0.0, abs=1e-6)
+    m = chirp_metrics(t, u, 0.7 * u, CHIRP)  # -3.1 dB everywhere: the lowest band is the bandwidth
+    assert m["bandwidth_hz"] == pytest.approx(math.sqrt(0.5 * 0.5 * 40 ** (1 / 24))) and not m["bandwidth_lower_bound"]
+
+
+def test_chirp_metrics_need_16_samples_in_the_sweep():
+    t, u, y = chirp_run()
+    m = chirp_metrics(t[:15], u[:15], y[:15], CHIRP)
+    assert all(math.isnan(m[k]) for k in ("bandwidth_hz", "gain_min_db", "gain_max_db", "phase_lag_top_deg"))
+    assert m["bandwidth_lower_bound"] is False
+
+
+def test_chirp_metrics_read_only_the_sweep_window():
+    sig = Chirp(amplitude_nm=2.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=1.0, method="logarithmic")
+    t = np.arange(5000) / FS
+    u = np.asarray(sig.evaluate(t)[0], float)
+    y = u.copy()
+    y[t < 1.0] = 100.0  # before the sweep: not read
+    y[t > 4.0] = -100.0  # after it: not read
+    m = chirp_metrics(t, u, y, sig)
+    assert m["gain_max_db"] == pytest.approx(0.0, abs=1e-9) and m["bandwidth_lower_bound"] is True
+
+
+def test_top_band_lag_wraps_into_plus_minus_180_degrees():
+    t, u, _y = chirp_run()
+    m = chirp_metrics(t, u, -u, CHIRP)  # inverted: 180 degrees, reported as -180
+    assert m["phase_lag_top_deg"] == pytest.approx(-180.0, abs=1e-6)
+
+
+def test_chirp_metrics_are_computed_on_samples_with_a_setpoint_only():
+    t, u, y = chirp_run(0.9)
+    u2 = u.copy()
+    u2[:10] = math.nan  # no setpoint yet: left out
+    m = compute_metrics(series(t, u2, y), CHIRP)
+    assert m["gain_max_db"] == pytest.approx(20 * math.log10(0.9), abs=1e-3)
+
+
+# ------------------------------------------------------------------ setpoint fidelity
+def test_setpoint_metrics_need_an_index_and_a_setpoint_period():
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10))
+    assert setpoint_metrics(s, CHIRP, 5, 0.01, 10) == {}
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10), sp_index=[0], sp_values=[0.0])
+    assert setpoint_metrics(s, CHIRP, 5, 0.01, 0) == {}
+    assert "setpoint_fidelity_max_nm" not in compute_metrics(s, CHIRP)  # no period given: not checked
+
+
+def test_setpoints_outside_the_run_are_not_judged_and_duplicates_count_once():
+    sig = Step(amplitude_nm=10.0, t0_s=0.02)
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10),
+               sp_index=[-1, 0, 0, 1, 2, 2], sp_values=[99.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    m = setpoint_metrics(s, sig, 5, 0.01, 10)  # 2 setpoints: k = 0 (t 0) and 1 (t 0.05)
+    assert m["setpoints_missing"] == 0 and m["setpoints_missing_fraction"] == 0.0
+    assert m["setpoint_fidelity_max_nm"] == pytest.approx(10.0)  # k = 1 is at t = 0.05: 10 N m expected
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10), sp_index=[5, -2], sp_values=[1.0, 1.0])
+    m = setpoint_metrics(s, sig, 5, 0.01, 10)
+    assert math.isnan(m["setpoint_fidelity_max_nm"]) and m["setpoints_missing"] == 2
+    assert m["setpoints_missing_fraction"] == 1.0
+
+
+def test_setpoint_fidelity_compares_with_the_signal_clipped_to_the_frame():
+    sig = Step(amplitude_nm=40.0, t0_s=0.0)  # beyond the TauD field: the bench sends 32.767
+    s = series(np.arange(4) * 0.01, np.zeros(4), np.zeros(4), sp_index=[0, 1], sp_values=[32.767, 32.767])
+    m = setpoint_metrics(s, sig, 2, 0.01, 4)
+    assert m["setpoint_fidelity_max_nm"] == pytest.approx(0.0, abs=1e-12)
+    neg = Step(amplitude_nm=-40.0, t0_s=0.0)
+    s = series(np.arange(4) * 0.01, np.zeros(4), np.zeros(4), sp_index=[0, 1], sp_values=[-32.767, -32.767])
+    assert setpoint_metrics(s, neg, 2, 0.01, 4)["setpoint_fidelity_max_nm"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_setpoint_count_rounds_up_a_partial_period():
+    s = series(np.arange(11) * 0.01, np.zeros(11), np.zeros(11), sp_index=[0, 1], sp_values=[0.0, 0.0])
+    m = setpoint_metrics(s, Step(amplitude_nm=0.0, t0_s=0.0), 5, 0.01, 11)  # 11 ticks: 3 setpoints
+    assert m["setpoints_missing"] == 1 and m["setpoints_missing_fraction"] == pytest.approx(1 / 3)
+
+
+def test_compute_metrics_checks_setpoints_over_the_duration_given():
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10), sp_index=[0, 1], sp_values=[0.0, 0.0])
+    sig = Step(amplitude_nm=0.0, t0_s=0.0)
+    m = compute_metrics(s, sig, duration_s=0.1, setpoint_period_ticks=5, dt_s=0.01)
+    assert m["setpoints_missing"] == 0
+    m = compute_metrics(s, sig, duration_s=0.2, setpoint_period_ticks=5, dt_s=0.01)
+    assert m["setpoints_missing"] == 2
