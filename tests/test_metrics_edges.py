@@ -256,3 +256,107 @@ def test_compute_metrics_checks_setpoints_over_the_duration_given():
     assert m["setpoints_missing"] == 0
     m = compute_metrics(s, sig, duration_s=0.2, setpoint_period_ticks=5, dt_s=0.01)
     assert m["setpoints_missing"] == 2
+
+
+# ------------------------------------------------------------------ bands, windows and edges of the sweep
+def test_a_band_without_input_is_nan_and_the_bands_after_it_are_still_measured():
+    t, u, _y = chirp_run()
+    s = np.sin(2 * math.pi * 1.0 * t)  # energy around 1 Hz only; the profile's chirp everywhere
+    fc, h = tracking_gain(t, s, s, 0.5, 20.0, u_ref=u)
+    measured = np.isfinite(h)
+    assert fc.size == tracking_gain(t, u, u, 0.5, 20.0)[0].size  # every band is there
+    assert np.isnan(h[0]) and measured.any()  # a band without input, then measured ones
+    assert np.allclose(np.abs(h[measured]), 1.0) and np.all(np.abs(np.log(fc[measured])) < math.log(1.5))
+
+
+def test_a_reference_without_energy_in_a_band_gives_no_gain_there():
+    t, u, y = chirp_run()
+    _fc, h = tracking_gain(t, u, y, 0.5, 20.0, u_ref=np.zeros_like(u))
+    assert np.isnan(h).all()
+
+
+def test_a_tiny_chirp_is_still_measured_against_itself():
+    t, u, _y = chirp_run()
+    _fc, h = tracking_gain(t, 1e-4 * u, 1e-4 * u, 0.5, 20.0, u_ref=1e-4 * u)  # band energies below 1
+    assert np.allclose(h, 1.0)
+
+
+def test_a_stream_with_less_than_1_percent_of_the_profiles_energy_has_no_bandwidth():
+    t, u, _y = chirp_run()
+    m = chirp_metrics(t, 0.05 * u, 0.05 * u, CHIRP)  # 0.25 % of the energy: a broken stream
+    assert math.isnan(m["bandwidth_hz"]) and math.isnan(m["gain_max_db"])
+    assert chirp_metrics(t, 0.2 * u, 0.2 * u, CHIRP)["bandwidth_hz"] == 20.0  # 4 %: measured
+
+
+def test_phase_lag_is_reported_whenever_the_top_band_is_excited():
+    t, _u, _y = chirp_run()
+    two = np.sin(2 * math.pi * 1.0 * t) + np.sin(2 * math.pi * 18.5 * t)  # the bands between: no input
+    m = chirp_metrics(t, two, two, CHIRP)
+    assert math.isnan(m["bandwidth_hz"]) and m["phase_lag_top_deg"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_phase_lag_of_a_chirp_of_amplitude_1():
+    one = Chirp(amplitude_nm=1.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=0.0, method="logarithmic")
+    t = np.arange(4000) / FS
+    u = np.asarray(one.evaluate(t)[0], float)
+    assert chirp_metrics(t, u, u, one)["phase_lag_top_deg"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_phase_lag_of_a_delay_is_read_at_the_top_bands_centre():
+    t, u, _y = chirp_run()
+    d = 5
+    y = np.concatenate([np.zeros(d), u[:-d]])
+    centre = math.sqrt(20.0 * 20.0 / 40 ** (1 / 24))  # 18.52 Hz
+    assert chirp_metrics(t, u, y, CHIRP)["phase_lag_top_deg"] == pytest.approx(360 * centre * d / FS, abs=0.3)
+
+
+def _cut_at(f_hz: float):
+    n = int(4.0 * math.log(f_hz / 0.5) / math.log(40.0) * FS)
+    t, u, y = chirp_run(n=n)
+    return t, u, y, float(CHIRP.instantaneous_freq_hz(t[-1]))
+
+
+def test_a_record_that_reached_the_top_bands_lower_edge_has_every_band():
+    t, u, y, f_end = _cut_at(17.18)
+    edge = 20.0 / 40 ** (1 / 24)  # 17.15 Hz
+    assert edge < f_end < edge * 1.003
+    assert chirp_metrics(t, u, y, CHIRP)["bandwidth_hz"] == 20.0
+    t, u, y, f_end = _cut_at(16.5)  # short of it: the top band is unmeasured
+    assert f_end < edge and math.isnan(chirp_metrics(t, u, y, CHIRP)["bandwidth_hz"])
+
+
+def _spiked(index: int):
+    sig = Chirp(amplitude_nm=2.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=1.0, method="logarithmic")
+    t = np.arange(5001) / FS
+    u = np.asarray(sig.evaluate(t)[0], float)
+    y = u.copy()
+    y[index] += 50.0
+    return chirp_metrics(t, u, y, sig)["gain_max_db"]
+
+
+def test_the_sweep_window_includes_its_two_ends():
+    assert abs(_spiked(1000)) > 1e-7 and abs(_spiked(4000)) > 1e-7  # t = 1.0 and 4.0 s: judged
+    assert abs(_spiked(999)) < 1e-9 and abs(_spiked(4001)) < 1e-9  # just outside: not read
+
+
+class _NoT0:
+    """A chirp-like signal without ``t0_s`` (the judge takes any object with the chirp's fields)."""
+
+    def __init__(self, c: Chirp) -> None:
+        self._c = c
+        self.f0_hz, self.f1_hz, self.t1_s = c.f0_hz, c.f1_hz, c.t1_s
+        self.amplitude_nm, self.offset_nm = c.amplitude_nm, c.offset_nm
+
+    def evaluate(self, t):
+        return self._c.evaluate(t)
+
+    def instantaneous_freq_hz(self, t):
+        return self._c.instantaneous_freq_hz(t)
+
+
+def test_a_signal_without_t0_sweeps_from_time_zero():
+    t, u, y = chirp_run()
+    y = y.copy()
+    y[200] += 50.0  # at 0.2 s: inside a sweep that starts at 0
+    m = chirp_metrics(t, u, y, _NoT0(CHIRP))
+    assert m == chirp_metrics(t, u, y, CHIRP) and abs(m["gain_max_db"]) > 1e-7
