@@ -360,3 +360,39 @@ def test_a_signal_without_t0_sweeps_from_time_zero():
     y[200] += 50.0  # at 0.2 s: inside a sweep that starts at 0
     m = chirp_metrics(t, u, y, _NoT0(CHIRP))
     assert m == chirp_metrics(t, u, y, CHIRP) and abs(m["gain_max_db"]) > 1e-7
+
+
+# ------------------------------------------------------------------ what compute_metrics reads
+def test_setpoint_checks_need_period_step_and_duration_together():
+    s = series(np.arange(10) * 0.01, np.zeros(10), np.zeros(10), sp_index=[0, 1], sp_values=[0.0, 0.0])
+    sig = Step(amplitude_nm=0.0, t0_s=0.0)
+    for kw in ({"duration_s": 0.1}, {"setpoint_period_ticks": 5}, {"dt_s": 0.01},
+               {"duration_s": 0.1, "dt_s": 0.01}, {"setpoint_period_ticks": 5, "duration_s": 0.1}):
+        assert "setpoints_missing" not in compute_metrics(s, sig, **kw), kw
+
+
+def test_effort_of_a_non_step_signal_is_counted_from_time_zero_whatever_its_t0():
+    sig = Chirp(amplitude_nm=2.0, f0_hz=5.0, f1_hz=20.0, t1_s=1.0, t0_s=0.5)
+    m = compute_metrics(series([0.0, 0.25, 0.5, 0.75], [0.0] * 4, [0.0] * 4, [0.0, 0.0, 1.0, 1.0]), sig)
+    assert m["zero_effort_fraction"] == 0.5
+
+
+class _BareStep:
+    """A step-like signal with only type and amplitude (no t0_s, no offset_nm): a step at 0 from 0."""
+
+    type = "step"
+    amplitude_nm = 10.0
+
+    def evaluate(self, t):
+        return Step(amplitude_nm=10.0).evaluate(t)
+
+
+def test_a_step_signal_without_t0_or_offset_steps_at_zero_from_zero():
+    t = np.round(np.arange(6) * 0.1, 10)
+    y = np.array([5.0, 11.0, 10.0, 10.0, 10.0, 10.0])
+    tau_m = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
+    m = compute_metrics(series(t, np.full(6, 10.0), y, tau_m), _BareStep())
+    ref = compute_metrics(series(t, np.full(6, 10.0), y, tau_m), Step(amplitude_nm=10.0, t0_s=0.0, offset_nm=0.0))
+    assert m == ref
+    assert m["settling_time_s"] == pytest.approx(0.2) and m["overshoot_pct"] == pytest.approx(10.0)
+    assert m["zero_effort_fraction"] == pytest.approx(5 / 6)
