@@ -7,6 +7,8 @@ These pin the edges mutation testing found unchecked: docs/mutation.md.)"""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
@@ -92,6 +94,20 @@ def test_active_and_saturated_flags_travel_in_the_command_both_ways():
     assert cmd.active and cmd.saturated and cmd.tau_m_nm == pytest.approx(-30.0)
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_command_is_clipped_to_what_the_frame_carries_within_tau_max(sign):
+    cfg = DriverConfig(tau_max=1.0007)  # the frame's 1 mN m steps: at most 1.000 N m
+    cmd = command_of(enabled_bench(tau_d=sign * 1.0, config=cfg).enc(DT))
+    assert cmd.tau_m_nm == pytest.approx(sign * 1.0) and cmd.saturated
+
+
+def test_without_a_setpoint_feedforward_tracks_zero_and_its_rate():
+    cfg = DriverConfig(telemetry_decimation=1, feedforward=True)
+    theta = theta_of(0.01)
+    tel = telemetry(Bench(cfg).enc(0.0, theta=0.01))
+    assert tel.v == pytest.approx(qp(cfg).solve(theta, 0.0, 0.0, 0.0, 0.0).V, rel=1e-6)
+
+
 def test_a_driver_of_another_node_answers_on_its_own_ids():
     cfg = DriverConfig(node_id=3, telemetry_decimation=1)
     d = DriverCore(CODEC, cfg)
@@ -117,8 +133,10 @@ def test_encoder_exactly_at_its_timeout_is_still_fresh(late):
     t = b.d.cfg.encoder_timeout_s + late
     b.d.poll(t)
     assert b.d.state == ENABLED
-    b.d.poll(b.d.cfg.encoder_timeout_s + FRESH_SLACK_S + 1e-6)
+    t_fault = b.d.cfg.encoder_timeout_s + FRESH_SLACK_S + 1e-6
+    b.d.poll(t_fault)
     assert (b.d.state, b.d.fault_code) == (FAULT, "ENCODER_TIMEOUT")
+    assert b.d.events[-1] == (t_fault, "fault", {"code": "ENCODER_TIMEOUT", "previous": ENABLED})
 
 
 def test_fault_is_recorded_once_with_its_time_code_and_previous_state():
@@ -165,6 +183,8 @@ def test_late_cycles_count_frames_processed_more_than_a_period_after_receipt():
     b.send(b.enc_frame(), 2 * DT + 1.5 * DT, received_s=2 * DT)
     b.send(b.enc_frame(), 3 * DT + 1.5 * DT, received_s=3 * DT)
     assert b.d.late_cycles == 2
+    b.send(b.enc_frame(), 1.0, received_s=1.0)  # processed as it arrived
+    assert b.d.late_cycles == 2
 
 
 # ------------------------------------------------------------------ tick sequence
@@ -187,9 +207,10 @@ def test_setpoints_and_params_without_a_session_are_refused_and_counted():
 
 def test_a_short_param_frame_is_refused_without_an_answer():
     b = Bench()
-    fid, data = b.par_frame("EPS_INV", 800.0)
-    assert b.d.on_frame(fid, data[:7], 0.0) == []
-    assert b.d.param_rejected == 1
+    for _ in range(2):
+        fid, data = b.par_frame("EPS_INV", 800.0)
+        assert b.d.on_frame(fid, data[:7], 0.0) == []
+    assert b.d.param_rejected == 2
     assert b.param(0.0, "EPS_INV", 800.0).result == "OK"  # the next genuine frame is taken
 
 
@@ -228,15 +249,41 @@ def test_lockstep_releases_held_ticks_period_after_period_with_their_own_rate():
     b = Bench(cfg)
     b.ctl(0.0, "ENABLE")
     est = RateEstimator(DT)
+    got = []
     for n in range(8):
-        th = 0.001 * n
+        th = 0.00005 * n * n
         theta = theta_of(th)
         rate = est.update(theta)
         out = b.enc(n * DT, theta=th)
         if n % 2 == 0:
             assert out == []
-            out = b.sp(n * DT, 1.0)
-        assert command_of(out).tau_m_nm == pytest.approx(qp(cfg).solve(theta, rate, 1.0).tau_m, abs=1e-3)
+            out = b.sp(n * DT, 0.3)
+        got.append(command_of(out).tau_m_nm)
+        assert got[-1] == pytest.approx(qp(cfg).solve(theta, rate, 0.3).tau_m, abs=1e-3)
+    assert len({g for g in got if 0.0 < abs(g) < 30.0}) >= 3  # active, unsaturated: they depend on the rate
+
+
+def test_lockstep_with_frames_in_either_order_from_tick_to_tick():
+    """A tick released by its setpoint, then a setpoint that comes before its tick: nothing held then."""
+    b = Bench(DriverConfig(lockstep_period_ticks=2))
+    b.ctl(0.0, "ENABLE")
+    assert b.enc(0.0) == []
+    assert command_of(b.sp(0.0, 1.0)).echo_seq == 0  # released
+    assert command_of(b.enc(DT)).echo_seq == 1
+    assert b.sp(2 * DT, 2.0) == []  # setpoint first: no tick is waiting
+    assert command_of(b.enc(2 * DT)).echo_seq == 2
+
+
+def test_lockstep_period_1_after_a_lost_tick_waits_for_that_ticks_setpoint():
+    b = Bench(DriverConfig(lockstep_period_ticks=1))
+    b.ctl(0.0, "ENABLE")
+    for n in range(2):
+        b.sp(n * DT, 1.0)
+        command_of(b.enc(n * DT))
+    b.seq += 1  # tick 2 lost: this frame is tick 3
+    assert b.enc(3 * DT) == []
+    assert b.sp(3 * DT, 2.0) == []  # setpoint 2: tick 3 needs setpoint 3
+    assert command_of(b.sp(3 * DT, 3.0)).echo_seq == 3
 
 
 def _ff_feed(first_sp_tick: int, second_sp_tick: int, n_ticks: int) -> list[float]:
@@ -280,6 +327,30 @@ def test_two_setpoints_in_one_tick_give_no_extrapolation():
 
 
 # ------------------------------------------------------------------ parameters
+def test_refused_params_are_counted_logged_and_echo_a_finite_request_value():
+    from test_driver_core import forged_param
+
+    b = Bench()
+    for k, value in enumerate((math.nan, math.inf)):  # replayed sequence numbers: BAD_FRAME
+        out = b.d.on_frame(*forged_param("EPS_INV", value, 0, b.session), 0.0)
+        ack = frames.parse_param_ack(CODEC, out[0][1])
+        assert (ack.result, ack.value) == ("BAD_FRAME" if k else "OUT_OF_RANGE", 0.0 if k else 900.0)
+    assert b.d.param_rejected == 1
+    fid, data = frames.param_set(CODEC, 200, 1.0, 5, session=b.session)
+    raw = bytearray(data)
+    raw[4:8] = bytes((0, 0, 0xC0, 0x7F))  # NaN
+    raw[0] = CODEC.compute_crc("ParamSet", bytes(raw), 1, b.session)
+    ack = frames.parse_param_ack(CODEC, b.d.on_frame(fid, bytes(raw), 0.1)[0][1])
+    assert (ack.result, ack.value) == ("UNKNOWN_PARAM", 0.0)
+    t_ev, kind, detail = b.d.events[-1]
+    assert (t_ev, kind, detail["param"], detail["result"]) == (0.1, "param_refused", 200, "UNKNOWN_PARAM")
+    assert math.isnan(detail["value"])
+    n = len(b.d.events)
+    b.c_par = 6  # after the forged frame's sequence number 5
+    assert b.param(0.2, "EPS_INV", 800.0).result == "OK"
+    assert len(b.d.events) == n  # an accepted parameter is not logged as refused
+
+
 def test_q_parameters_change_the_controller_and_are_echoed():
     b = Bench()
     for name, v in (("Q11", 2.0), ("Q12", 0.5), ("Q22", 3.0)):
