@@ -405,3 +405,27 @@ def test_shutdown_keeps_a_disabled_or_faulted_driver_as_it_is(state):
     hb = frames.parse_heartbeat(CODEC, out[0][1])
     assert hb.state == state and b.d.state == state and len(b.d.events) == n
     assert b.d.poll(0.1 + b.d.cfg.heartbeat_period_s - 1e-6) == []  # the shutdown heartbeat was the last
+
+
+def test_param_acks_of_another_node_are_bound_to_its_session():
+    d = DriverCore(CODEC, DriverConfig(node_id=3))
+    out = d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=3, session=9), 0.0)
+    session = frames.parse_session_grant(CODEC, out[0][1]).session
+    fid, data = d.on_frame(*frames.param_set(CODEC, "EPS_INV", 800.0, 0, node_id=3, session=session), 0.0)[0]
+    assert fid == CODEC.frame_id("ParamAck", 3)
+    assert CODEC.check_e2e("ParamAck", data, 3, session) and not CODEC.check_e2e("ParamAck", data, 3, 0)
+    assert frames.parse_param_ack(CODEC, data).result == "OK"
+
+
+def test_integer_params_must_be_integral():
+    b = Bench()
+    assert b.param(0.0, "E2E_MAX_DELTA", 1.5).result == "OUT_OF_RANGE"
+    assert b.param(0.0, "E2E_MAX_DELTA", 3.0).result == "OK" and b.d.cfg.e2e_max_delta == 3
+
+
+def test_short_control_frames_are_each_counted():
+    b = Bench()
+    fid, data = b.ctl_frame("NOP")
+    for _ in range(2):
+        assert b.d.on_frame(fid, data[:7], 0.0) == []
+    assert b.d.control_rejected == 2
