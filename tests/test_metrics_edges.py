@@ -7,6 +7,7 @@ docs/mutation.md.)"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,22 +17,14 @@ from bench.profiles import Chirp, Step
 from bench.report.metrics import (chirp_metrics, compute_metrics, setpoint_metrics, step_effort_metrics,
                                   step_metrics, tracking_gain)
 from bench.report.series import RunSeries
-
-Z = np.zeros(0)
-
+from test_report import series as report_series
 
 def series(t, tau_d, tau_s, tau_m=None, saturated=None, truth=None, sp_index=None, sp_values=None) -> RunSeries:
-    t = np.asarray(t, float)
-    n = t.size
-    tau_m = np.zeros(n) if tau_m is None else np.asarray(tau_m, float)
-    sat = np.zeros(n, bool) if saturated is None else np.asarray(saturated, bool)
-    tt, ts, td = (Z, Z, Z) if truth is None else (np.asarray(x, float) for x in truth)
-    return RunSeries(t_s=t, tau_d_nm=np.asarray(tau_d, float), tau_s_nm=np.asarray(tau_s, float), tau_m_nm=tau_m,
-                     active=np.zeros(n, bool), saturated=sat, truth_t_s=tt, truth_tau_s_nm=ts, truth_tau_d_nm=td,
-                     truth_tau_ext_nm=np.zeros(tt.size), telemetry_t_s=Z, telemetry_tau_s_nm=Z, telemetry_v=Z,
-                     commands_without_encoder=0, source="encoders",
-                     setpoint_index=None if sp_index is None else np.asarray(sp_index, np.int64),
-                     setpoint_tau_d_nm=None if sp_values is None else np.asarray(sp_values, float))
+    """tests/test_report.py's hand-made series, with the received setpoint stream too."""
+    return dataclasses.replace(
+        report_series(t, tau_d, tau_s, tau_m, saturated, truth),
+        setpoint_index=None if sp_index is None else np.asarray(sp_index, np.int64),
+        setpoint_tau_d_nm=None if sp_values is None else np.asarray(sp_values, float))
 
 
 CHIRP = Chirp(amplitude_nm=2.0, f0_hz=0.5, f1_hz=20.0, t1_s=4.0, t0_s=0.0, method="logarithmic")
