@@ -38,6 +38,12 @@ def test_session_bound_messages_bind_the_session_others_ignore_it():
     assert CODEC.check_e2e("EncoderFeedback", enc, 1, 0x77)
 
 
+def test_crc_helpers_default_to_node_1_and_no_session():
+    _, ctl = CODEC.encode("DriverControl", {"TargetNode": 1, "Command": 0, "Session": 0, "Seq": 0}, counter=0)
+    assert CODEC.check_e2e("DriverControl", ctl) and CODEC.compute_crc("DriverControl", ctl) == ctl[0]
+    assert CODEC.e2e_receiver("EncoderFeedback").max_delta == 2
+
+
 def test_compute_crc_refuses_a_wrong_length_naming_it():
     with pytest.raises(ProtocolError, match=r"EncoderFeedback \(0x011\): wrong length 7, expected 8 bytes"):
         CODEC.compute_crc("EncoderFeedback", bytes(7))
@@ -194,6 +200,6 @@ def test_reference_path_errors_are_protocol_errors_naming_the_message():
     with pytest.raises(ProtocolError, match=r"^TorqueSetpoint \(0x041\): "):
         CODEC.reference_decode("TorqueSetpoint", b"\x00")
     with pytest.raises(ProtocolError, match=r"^TorqueSetpoint \(0x041\): "):
-        CODEC.reference_encode("TorqueSetpoint", {"TauD": 99.0})
+        CODEC.reference_encode("TorqueSetpoint", {**SP, "CRC": 0, "AliveCounter": 0, "TauD": 99.0})  # strict
     _, b = CODEC.encode("TorqueSetpoint", SP, counter=0)
     assert CODEC.reference_decode("TorqueSetpoint", b)["TauDDot"] == pytest.approx(2.0)  # scaled

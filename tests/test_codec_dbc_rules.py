@@ -139,11 +139,12 @@ def test_two_messages_of_one_message_class_are_refused():
     clash = 'BO_ 273 Dup: 8 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" B\n\nBO_ 529 Dup2: 8 A\n SG_ Y : 0|8@1+ (1,0) [0|255] "" B\n\n'
     Codec.from_string(dbc(messages=_PLAIN + _PROT + other))  # positive control: another class is fine
     _refused(dbc(messages=_PLAIN + _PROT + clash.replace("529", "273").replace("Dup2", "Dup3")),
-             "share message class 0x11")
+             r"broken\.dbc: Dup3 and Dup share message class 0x11")
 
 
 @pytest.mark.parametrize(("bo", "match"), [
     ("BO_ 2147485713 Ext: 8 A", r"Ext \(0x811\): not a standard 11-bit ID"),
+    ("BO_ 2147483697 Ext: 8 A", r"Ext \(0x031\): not a standard 11-bit ID"),  # extended, even if small
     ("BO_ 49 Short: 4 A", r"Short \(0x031\): length 4, every frame must be 8 bytes"),
     ("BO_ 50 Node2: 8 A", r"Node2 \(0x032\): DBC IDs must be given for node id 1"),
 ])
@@ -257,7 +258,9 @@ def test_dbc_lookup_order_env_then_shipped_then_cwd_and_its_parents(tmp_path, mo
     msg = str(err.value)
     assert msg.startswith("protocol DBC sea_bench.dbc not found: set $SEA_BENCH_DBC or pass a path; looked in ")
     assert msg.endswith(", ...")
-    assert msg.count(", ") == 4 and str(shipped) in msg and str(tree.resolve() / "dbc") in msg
+    cwd = tree.resolve()
+    looked = ", ".join(str(p) for p in (shipped, cwd / "dbc", cwd.parent / "dbc", cwd.parent.parent / "dbc"))
+    assert f"looked in {looked}, ..." in msg
     for where in (tmp_path / "a" / "dbc", tree / "dbc"):  # a parent, then the cwd itself (nearer wins)
         where.mkdir()
         (where / "sea_bench.dbc").write_text("x")
@@ -303,3 +306,97 @@ def test_field_reader_takes_only_unsigned_unscaled_integers():
 def test_overlapping_signals_are_refused_strictly():
     overlap = 'BO_ 97 Over: 8 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" B\n SG_ Y : 4|8@1+ (1,0) [0|255] "" B\n\n'
     _refused(dbc(messages=_PLAIN + _PROT + overlap), r"protocol DBC broken\.dbc cannot be loaded: .*[Oo]verlap")
+
+
+# ------------------------------------------------------------------ more layouts the compiler must get right
+_MORE = ('BO_ 113 More: 8 A\n'
+         ' SG_ F1 : 1|32@1- (1,0) [0|0] "" B\n'                 # float32 at start 1 (1 mod 8)
+         ' SG_ One : 33|8@1+ (0.5,1) [1|128.5] "" B\n'          # offset exactly 1
+         ' SG_ Low : 41|8@1+ (1,0) [1|255] "" B\n'              # unsigned, narrowed at the bottom only
+         ' SG_ FreeS : 49|8@1+ (0.5,0) [0|0] "" B\n'            # scaled, no DBC range
+         ' SG_ Fix : 57|4@1+ (1,0) [5|5] "" B\n\n'               # a single-value range
+         'BO_ 129 Late: 8 A\n'
+         ' SG_ F27 : 27|32@1- (1,0) [0|0] "" B\n'               # float32 at start 27 (0 mod 9)
+         ' SG_ Tail : 0|8@1+ (1,0) [0|255] "" B\n\n')           # an integer below it
+_MORE_VALS = _VALS + "SIG_VALTYPE_ 113 F1 : 1;\nSIG_VALTYPE_ 129 F27 : 1;\n"
+
+
+def _more() -> Codec:
+    return Codec.from_string(dbc(messages=_PLAIN + _PROT + _MORE, vals=_MORE_VALS))
+
+
+@pytest.mark.parametrize("values", [
+    {"F1": -1.25, "One": 1.0, "Low": 1, "FreeS": 0.0, "Fix": 5},
+    {"F1": 3.0e38, "One": 128.5, "Low": 255, "FreeS": 127.5, "Fix": 5},
+])
+def test_floats_at_odd_starts_and_offsets_of_1_agree_with_cantools(values):
+    c = _more()
+    fid, data = c.encode("More", values)
+    assert data == c.reference_encode("More", values)
+    assert c.decode(fid, data).signals == c.reference_decode("More", data) == pytest.approx(values)
+    late = {"F27": 2.5, "Tail": 7}
+    fid, data = c.encode("Late", late)
+    assert data == c.reference_encode("Late", late) and c.decode(fid, data).signals == late
+
+
+def test_signals_after_a_float_are_decoded_too():
+    c = Codec.from_string(dbc(messages=_PLAIN + _PROT + 'BO_ 145 FloatFirst: 8 A\n SG_ G : 0|32@1- (1,0) [0|0] "" B\n'
+                                                        ' SG_ H : 32|32@1- (1,0) [0|0] "" B\n\n',
+                              vals=_VALS + "SIG_VALTYPE_ 145 G : 1;\nSIG_VALTYPE_ 145 H : 1;\n"))
+    _fid, data = c.encode("FloatFirst", {"G": 1.5, "H": -2.0})
+    assert c.decode(145, data).signals == {"G": 1.5, "H": -2.0}
+    c = _more()
+    _fid, data = c.encode("More", {"F1": 1.5, "One": 2.0, "Low": 3, "FreeS": 4.0, "Fix": 5})
+    assert c.decode(113, data).signals == pytest.approx({"F1": 1.5, "One": 2.0, "Low": 3, "FreeS": 4.0, "Fix": 5})
+
+
+def test_narrowed_bottom_single_value_and_no_range_scaled_signals():
+    c = _more()
+    base = {"F1": 0.0, "One": 1.0, "Low": 1, "FreeS": 0.0, "Fix": 5}
+    raw = bytearray(c.encode("More", base)[1])
+    raw[5] &= 0x01  # Low raw 0 (bits 41..48): below its range
+    raw[6] &= 0xFE
+    with pytest.raises(ProtocolError, match=r"More \(0x071\): signal Low raw value 0 is outside the DBC range \[1, 255\]"):
+        c.decode(113, bytes(raw))
+    with pytest.raises(ProtocolError, match=r"signal FreeS: value 200.0 is outside the 8-bit raw range \[0, 255\]"):
+        c.encode("More", {**base, "FreeS": 200.0})
+    with pytest.raises(ProtocolError, match=r"signal Fix: value 6 is above the maximum 5"):
+        c.encode("More", {**base, "Fix": 6})
+
+
+def test_values_between_the_physical_limit_and_the_next_raw_step_are_refused():
+    c = Codec.from_string(dbc())
+    base = {"Off": 0.0, "Free": 0, "Neg": 0.0, "Part": 0, "F": 0.0}
+    with pytest.raises(ProtocolError, match=r"signal Off: value -20.1 degC is below the minimum -20 degC"):
+        c.encode("Mix", {**base, "Off": -20.1})  # rounds to raw 0, the minimum's own raw value
+    with pytest.raises(ProtocolError, match=r"signal Off: value 107.6 degC is above the maximum 107.5 degC"):
+        c.encode("Mix", {**base, "Off": 107.6})
+
+
+def test_a_float_at_the_float32_maximum_is_not_the_problem_reported():
+    c = Codec.from_string(dbc(messages=_PLAIN + _PROT + 'BO_ 145 FloatFirst: 8 A\n SG_ G : 0|32@1- (1,0) [0|0] "" B\n'
+                                                        ' SG_ K : 32|8@1+ (1,0) [0|9] "" B\n\n',
+                              vals=_VALS + "SIG_VALTYPE_ 145 G : 1;\n"))
+    with pytest.raises(ProtocolError, match="signal K: value 10 is above the maximum 9"):
+        c.encode("FloatFirst", {"G": 3.4028234663852886e38, "K": 10})
+
+
+def test_codec_loaded_from_a_file_keeps_its_text_and_from_a_string_its_source(tmp_path):
+    text = dbc()
+    path = tmp_path / "copy.dbc"
+    path.write_text(text, encoding="utf-8")
+    c = Codec.load(path)
+    assert c.dbc_text == text and c.path == path.resolve()
+    assert Codec.from_string(text).path.name == "<dbc text>"
+
+
+def test_unknown_message_lists_the_dbcs_messages():
+    with pytest.raises(ProtocolError, match=r"^unknown message 'Nope' \(DBC has Mix, Prot\)$"):
+        Codec.from_string(dbc()).spec("Nope")
+
+
+def test_signal_range_of_a_signal_without_one_is_refused_naming_it():
+    c = Codec.from_string(dbc())
+    assert c.signal_range("Mix", "Off") == (-20.0, 107.5)
+    with pytest.raises(ProtocolError, match=r"^Mix\.Free: the DBC gives it no range$"):
+        c.signal_range("Mix", "Free")
