@@ -429,3 +429,101 @@ def test_short_control_frames_are_each_counted():
     for _ in range(2):
         assert b.d.on_frame(fid, data[:7], 0.0) == []
     assert b.d.control_rejected == 2
+
+
+# ------------------------------------------------------------------ the state machine's log and counters
+def test_state_machine_events_are_logged_with_their_times_and_details():
+    b = Bench()
+    n0 = len(b.d.events)
+    b.ctl(0.001, "ENABLE")
+    b.ctl(0.002, "ENABLE")
+    b.ctl(0.003, "DISABLE")
+    b.ctl(0.004, "ESTOP")
+    clear = b.ctl_frame("CLEAR_FAULT")
+    b.send(clear, 0.005)
+    b.send(clear, 0.006)  # the same frame again: a replay
+    _fid, data = clear
+    seq = frames.parse_driver_control(CODEC, data).seq
+    assert b.d.events[n0:] == [
+        (0.001, "enabled", {}),
+        (0.002, "enable_refused", {"state": ENABLED, "fault": "NONE"}),
+        (0.003, "disabled", {}),
+        (0.004, "fault", {"code": "ESTOP", "previous": DISABLED}),
+        (0.005, "fault_cleared", {"fault": "ESTOP"}),
+        (0.006, "control_refused", {"command": "CLEAR_FAULT", "session": b.session, "seq": seq}),
+    ]
+    assert b.d.control_rejected == 1
+
+
+def test_clear_refused_is_logged_while_the_cause_persists():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(encoder_timeout_s=1.0))
+    b.d.poll(0.1)  # SETPOINT_TIMEOUT
+    b.ctl(0.2, "CLEAR_FAULT")
+    assert b.d.events[-1] == (0.2, "clear_refused", {"fault": "SETPOINT_TIMEOUT"}) and b.d.state == FAULT
+
+
+def test_setpoint_invalid_clears_only_after_a_fresh_setpoint():
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(encoder_timeout_s=1.0))
+    b.sp(0.001, 31.0)
+    b.d.poll(0.1)
+    assert b.d.fault_code == "SETPOINT_INVALID"
+    b.ctl(0.2, "CLEAR_FAULT")
+    assert b.d.state == FAULT
+    b.sp(0.2, 1.0)
+    b.ctl(0.2, "CLEAR_FAULT")
+    assert (b.d.state, b.d.fault_code) == (DISABLED, "NONE")
+
+
+def test_only_clear_fault_leaves_fault():
+    b = Bench()
+    b.ctl(0.0, "ESTOP")
+    for cmd in ("NOP", "ENABLE"):
+        b.ctl(0.001, cmd)
+        assert (b.d.state, b.d.fault_code) == (FAULT, "ESTOP"), cmd
+
+
+def test_enable_without_a_session_is_refused():
+    b = Bench(open_session=False)
+    b.ctl(0.0, "ENABLE")
+    assert b.d.state == DISABLED and b.d.control_rejected == 1
+
+
+def test_enable_needs_a_sequence_number_above_every_accepted_one():
+    b = Bench()
+    b.ctl(0.0, "ENABLE")
+    b.ctl(0.001, "DISABLE")  # seq 2 accepted
+    b.c_ctl = 2
+    b.ctl(0.002, "ENABLE")  # seq 2 again: a replay
+    assert b.d.state == DISABLED and b.d.control_rejected == 1
+    b.ctl(0.003, "ENABLE")  # seq 3
+    assert b.d.state == ENABLED
+
+
+def test_enable_keeps_the_encoder_watchdog_of_a_fresh_stream_running():
+    b = Bench(DriverConfig(setpoint_timeout_s=1.0))
+    b.enc(0.0)
+    b.ctl(0.0004, "ENABLE")  # the encoder frame of t = 0 is still fresh: its watchdog goes on from 0
+    b.d.poll(b.d.cfg.encoder_timeout_s + FRESH_SLACK_S + 1e-5)
+    assert (b.d.state, b.d.fault_code) == (FAULT, "ENCODER_TIMEOUT")
+    b = Bench(DriverConfig(setpoint_timeout_s=1.0))
+    b.ctl(0.5, "ENABLE")  # no encoder stream yet: the watchdog starts at ENABLE
+    b.d.poll(0.5 + b.d.cfg.encoder_timeout_s)
+    assert b.d.state == ENABLED
+
+
+def test_refused_control_frames_are_each_counted():
+    b = Bench()
+    other = frames.driver_control(CODEC, "ENABLE", 5, node_id=1, session=b.session + 1)  # another session
+    wrong_node = CODEC.encode("DriverControl", {"TargetNode": 2, "Command": "ESTOP", "Session": b.session, "Seq": 6},
+                              1, 6, b.session)  # genuine on node 1's ID, for node 2
+    stop_other = frames.driver_control(CODEC, "ESTOP", 7, node_id=1, session=b.session + 1)
+    for frame in (other, other, wrong_node, wrong_node, stop_other, stop_other):
+        b.send(frame, 0.0)
+    assert b.d.control_rejected == 6 and b.d.state == DISABLED
+    fid, data = frames.driver_control(CODEC, "NOP", 8, session=b.session)
+    bad = bytearray(data)
+    bad[2] = 9  # a Command outside the value table, CRC recomputed
+    bad[0] = CODEC.compute_crc("DriverControl", bytes(bad), 1, b.session)
+    for _ in range(2):
+        assert b.d.on_frame(fid, bytes(bad), 0.0) == []
+    assert b.d.decode_errors == 2
