@@ -67,11 +67,16 @@ def test_step_of_zero_amplitude_or_without_samples_after_it_has_no_metrics():
 
 
 def test_step_band_is_two_percent_inclusive():
-    y = np.where(T >= 0.2, 10.0, 0.0)
-    y[5] = 10.2  # exactly on the band's edge: inside
-    assert step_metrics(T, y, 0.2, 0.0, 10.0)["settling_time_s"] == 0.0
-    y[5] = 10.2 + 1e-9
-    assert step_metrics(T, y, 0.2, 0.0, 10.0)["settling_time_s"] == pytest.approx(0.4)
+    y = np.where(T >= 0.2, 50.0, 0.0)
+    y[5] = 51.0  # exactly on the band's edge (2 % of 50 N m = 1 N m): inside
+    assert step_metrics(T, y, 0.2, 0.0, 50.0)["settling_time_s"] == 0.0
+    y[5] = 51.001
+    assert step_metrics(T, y, 0.2, 0.0, 50.0)["settling_time_s"] == pytest.approx(0.4)
+
+
+def test_a_step_of_1_nm_is_judged():
+    y = np.where(T >= 0.2, 1.0, 0.0)
+    assert step_metrics(T, y, 0.2, 0.0, 1.0) == {"settling_time_s": 0.0, "overshoot_pct": 0.0}
 
 
 def test_step_settling_from_an_offset_start_and_overshoot_of_a_step_down():
@@ -142,6 +147,7 @@ def test_tracking_gain_of_a_pure_gain_is_that_gain_in_every_band():
     centres = np.sqrt(edges[:-1] * edges[1:])
     assert 16 < fc.size <= 24 and np.all(np.isin(np.round(fc, 9), np.round(centres, 9)))
     assert fc[-1] == pytest.approx(centres[-1])  # the top band is always there
+    assert fc[0] == pytest.approx(centres[0])  # the 0.5 Hz bin, on the first band's lower edge, is in it
     assert np.allclose(h, 0.5, atol=1e-9)
 
 
@@ -283,8 +289,8 @@ def test_a_stream_with_less_than_1_percent_of_the_profiles_energy_has_no_bandwid
 
 def test_phase_lag_is_reported_whenever_the_top_band_is_excited():
     t, _u, _y = chirp_run()
-    two = np.sin(2 * math.pi * 1.0 * t) + np.sin(2 * math.pi * 18.5 * t)  # the bands between: no input
-    m = chirp_metrics(t, two, two, CHIRP)
+    top = np.sin(2 * math.pi * 18.5 * t)  # the bands below: no input
+    m = chirp_metrics(t, top, top, CHIRP)
     assert math.isnan(m["bandwidth_hz"]) and m["phase_lag_top_deg"] == pytest.approx(0.0, abs=1e-6)
 
 
