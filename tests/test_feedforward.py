@@ -113,3 +113,4 @@ def test_chirp_ff_tracks_within_its_tightened_limits():
     lim = {lm.metric: lm.value for lm in prof.limits}
     assert lim["max_error_nm"] <= 0.05 and lim["rms_error_nm"] <= 0.02
     assert math.isfinite(lim["gain_max_db"])
+

@@ -69,6 +69,7 @@ from bench.protocol.layout import (
 __all__ = ["Codec", "Decoded", "MessageSpec", "SignalSpec", "default_dbc_path"]
 
 _DBC_NAME = "sea_bench.dbc"
+_E2E_SIGNALS = frozenset((CRC_SIGNAL, COUNTER_SIGNAL))  # what encode takes as signals without counter=
 _ENV_DBC = "SEA_BENCH_DBC"
 
 
@@ -299,8 +300,9 @@ class Codec:
             fid = spec.frame_id_for(self._node(spec, node_id))
         try:
             x = enc(signals)
-        except Exception:
-            raise self._diagnose(spec, signals) from None
+        except Exception:  # without counter= a protected message takes AliveCounter (and CRC) as signals
+            allow = _E2E_SIGNALS if counter is None and spec.e2e_data_id is not None else frozenset()
+            raise self._diagnose(spec, signals, allow=allow) from None
         extra = len(signals) - n_enc
         if spec.e2e_data_id is None:
             if extra:
@@ -310,7 +312,7 @@ class Codec:
         given_crc = None
         allow: frozenset[str] = frozenset()
         if counter is None:
-            allow = frozenset((CRC_SIGNAL, COUNTER_SIGNAL))
+            allow = _E2E_SIGNALS
             if COUNTER_SIGNAL not in signals:
                 raise ProtocolError(f"{name} ({fid:#05x}): E2E protected; pass counter= or an "
                                     f"{COUNTER_SIGNAL} signal")
@@ -423,6 +425,10 @@ class Codec:
             return f"value {v!r}{unit} is below the minimum {sg.minimum}{unit}"
         if sg.maximum is not None and v > sg.maximum + tol:
             return f"value {v!r}{unit} is above the maximum {sg.maximum}{unit}"
+        raw = round((v - sg.offset) / sg.scale)
+        if not sg.raw_min <= raw <= sg.raw_max:  # a signal the DBC gives no range: its raw field's
+            return (f"value {v!r}{unit} is outside the {sg.length}-bit raw range "
+                    f"[{sg.raw_min}, {sg.raw_max}]")
         return None
 
     # ------------------------------------------------------------------ E2E
