@@ -93,8 +93,8 @@ def count_difference(motor_counts: Any, joint_counts: Any, counts_per_rev: int) 
     if isinstance(motor_counts, (int, np.integer)) and isinstance(joint_counts, (int, np.integer)):
         return (int(motor_counts) - int(joint_counts) + half) % counts_per_rev - half
     # int64 avoids unsigned wrap-around and overflow of narrow dtypes in the subtraction
-    m = np.asarray(motor_counts).astype(np.int64)
-    j = np.asarray(joint_counts).astype(np.int64)
+    m = np.asarray(motor_counts, dtype=np.int64)  # no copy when already int64 (the encoders' counts)
+    j = np.asarray(joint_counts, dtype=np.int64)
     return (m - j + half) % counts_per_rev - half
 
 
