@@ -71,7 +71,8 @@ def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json
         sweep: Annotated[list[str] | None, typer.Option("--sweep", help="KEY=V1,V2,... (repeatable; every combination, one vectorised batch, no recording)")] = None) -> None:
     """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
     from bench.profiles import load_profile
-    from bench.sim.offline import default_output, simulate
+    from bench.recording.metadata import default_output
+    from bench.sim.offline import simulate
 
     prof = load_profile(profile, set_ or ())
     if sweep:
@@ -109,7 +110,7 @@ def run(
     """Run PROFILE over CAN: plant emulator and motor driver as child processes (or --attach), recorded and judged."""
     from bench.profiles import load_profile
     from bench.runner.run import RunOptions, run_on_bus
-    from bench.sim.offline import default_output
+    from bench.recording.metadata import default_output
 
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
@@ -180,6 +181,15 @@ def profiles() -> None:
 
 @app.command()
 @handle_errors
+def schema() -> None:
+    """Print the profile JSON Schema (generated from the validator; shipped as profiles/profile.schema.json)."""
+    from bench.profiles.json_schema import schema_text
+
+    typer.echo(schema_text(), nl=False)
+
+
+@app.command()
+@handle_errors
 def paper(output: Annotated[Path, typer.Option("--output", "-o", help="directory for the PNGs and paper.json")] = Path("paper_out"),
           quick: Annotated[bool, typer.Option(help="shorter runs (for smoke tests)")] = False,
           as_json: JsonOpt = False) -> None:
@@ -217,9 +227,7 @@ def faults(profile: Annotated[str, typer.Option("--profile", help="profile each 
     """
     import sys
 
-    from bench.faults.matrix import format_table, matrix_ok, rows_json, run_matrix
-
-    from bench.faults.matrix import select
+    from bench.runner.fault_matrix import format_table, matrix_ok, rows_json, run_matrix, select
 
     n_rows = len(select(only))  # one progress call per row (its repeats pooled)
     with progress_bar("fault matrix", enabled=not as_json, total=n_rows) as bar:

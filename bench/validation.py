@@ -1,4 +1,7 @@
-"""Small strict readers used by the profile validator (internal).
+"""Small strict readers of YAML/JSON input: the profile validator and the fault specs use them.
+
+A leaf module (only :mod:`bench.errors` below it), so :mod:`bench.profiles` and :mod:`bench.faults`
+can both import it without importing each other through it.
 
 Every check raises :class:`bench.errors.ConfigError` naming the source, the dotted field and the reason.
 No coercion: a string is never a number, a bool is never a number, an int field refuses 1.5.
@@ -12,6 +15,16 @@ from typing import Any, Iterable, NoReturn
 from bench.errors import ConfigError
 
 MISSING: Any = object()
+
+
+class FieldBound(float):
+    """A bound taken from another field of the same document (``t_end_s > t_start_s``).
+
+    Behaves as the float it is (same checks, same messages); the JSON Schema generator
+    (:mod:`bench.profiles.json_schema`), which records every reader's constant bounds, leaves it out.
+    """
+
+    __slots__ = ()
 
 
 def join(path: str, key: str | int) -> str:
@@ -48,6 +61,13 @@ class Ctx:
 
     def fail(self, path: str, reason: str) -> NoReturn:
         raise ConfigError(reason, source=self.source, field=path or None)
+
+    def shape(self, path: str, schema: dict[str, Any]) -> None:
+        """Declare the JSON Schema of a value at ``path`` that the caller checks by hand.
+
+        A no-op when validating; the JSON Schema generator records it (the readers below declare
+        their own shapes).
+        """
 
     # --- scalar checks -------------------------------------------------------------------------
     def number(

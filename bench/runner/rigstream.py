@@ -1,0 +1,180 @@
+"""Realtime runs in which the rig runs the sequence and records, and the bench configures and collects.
+
+The default for a realtime ``bench run`` with its own children (see :func:`rig_runs_sequence`): the
+plant emulator is started with ``--capture`` and ``--sequence-tag`` (:mod:`plant_emulator.rigside`).
+The bench configures the driver as always, records until it sends setpoint 0 and ENABLE, then stops
+reading the bus: it wakes every :data:`POLL_S` to read the capture's header (the plant's loop instant,
+the last driver heartbeat, the emulated tick), checks its children and follows the run's progress.
+After the run it stops the driver (reading the bus again), stops the children and copies the capture
+into the recording (:func:`import_capture`): the file has the same topics as before, the frames of the
+streaming window as the plant heard and sent them.
+
+Why (measured, ``benchmarks/bench_realtime.py``): a bench that woke for each of 1,000 setpoints per
+second and received ~12,800 frames per second took its CPU time from the two busy-polling loop
+processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline misses of a run.
+
+Not used (the bench streams as before) with ``--attach`` (no plant emulator), for profiles with faults
+(injected on the bench's or the children's paths around the bench's own stream; process faults are
+timed by the bench) and with ``--live`` (the live view feeds on the frames the bench hears). In
+lockstep the plant sends the setpoints (the bench is then not a third process in every m-th round
+trip) and the bench records, as before.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.errors import ProtocolError, RecordingError, RunError
+from bench.profiles import Profile
+from bench.protocol import frames
+from bench.recording.rigcapture import iter_blocks, iter_control, read_status
+
+#: how often the bench looks at the rig while the run goes (its only wake-ups)
+POLL_S = 0.01
+#: the bench sleeps this long between configuring the driver and sending setpoint 0
+SETTLE_S = 0.05
+#: how long the driver may take to report ENABLED after the ENABLE frame
+ENABLE_WAIT_S = 1.0
+
+
+def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
+    """Whether the plant emulator sends the setpoints (see the module doc): realtime and lockstep runs
+    with their own children and no faults; realtime runs watched ``--live`` keep the bench's stream."""
+    if sequencer != "rig" or attach or profile.faults:
+        return False
+    return mode == "lockstep" or (mode == "realtime" and live is None)
+
+
+def rig_records(mode: str, sequences: bool) -> bool:
+    """Whether the plant emulator records the run: a realtime run it sequences (a lockstep run is
+    recorded by the bench, whose recording is the offline simulator's frame for frame)."""
+    return sequences and mode == "realtime"
+
+
+def _driver_heartbeat(s: Any, status: Any) -> Any:
+    if status.driver_hb_mono_s <= 0:
+        return None
+    try:
+        return frames.parse_heartbeat(s.codec, status.driver_heartbeat)
+    except ProtocolError:
+        return None
+
+
+def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: Any) -> None:
+    """Send setpoint 0 and ENABLE, then watch the rig until it ran the whole profile.
+
+    Raises :class:`RunError` as the bench's own stream does: a child died, the driver did not enable
+    or faulted (with its heartbeat's fault code), a node went silent, the plant fell far behind."""
+    s.writer.flush()
+    s.record = False  # from here on the plant records what is on the bus
+    if s.tap is not None:
+        s.tap.record = False
+    s.handover_wall_ns = time.time_ns()
+    # Let the loops run alone before the profile starts: while the bench configured the driver it took
+    # every frame off the bus, and on a CPU shared with a busy-polling loop the scheduler paid it back
+    # in ~4 ms slices every 8 ms (measured), which reached into the first ticks of the judged window.
+    time.sleep(SETTLE_S)
+    # straight onto the bus: the bench's send first takes every queued frame off the socket, here the
+    # settle's (the plant has them), work that would again land on a loop's CPU at t = 0
+    s.bus.send(*bf.setpoint(0))
+    t0 = s.t_profile_mono = time.monotonic()
+    s.t_first_setpoint = time.time()
+    s.bus.send(*bf.control("ENABLE"))
+    cpu0 = time.process_time()
+    n_ticks = profile.n_ticks
+    give_up = t0 + 1.5 * profile.duration_s + 2.0
+    enabled = False
+    while True:
+        time.sleep(POLL_S)
+        s._check_children()
+        now = time.monotonic()
+        st = read_status(capture)
+        if st is None:
+            if now - t0 > ENABLE_WAIT_S:
+                raise RunError(f"the plant emulator wrote no capture ({capture})")
+            continue
+        hb = _driver_heartbeat(s, st)
+        state = hb.state if hb is not None and st.driver_hb_mono_s >= t0 else None
+        if state == "FAULT":
+            if s.driver_fault is None:
+                s.driver_fault = (st.driver_hb_mono_s, hb.fault_code)
+            if enabled:
+                raise RunError(f"driver faulted during the run: {hb.fault_code}")
+            raise RunError(f"driver did not enable (state FAULT, fault {hb.fault_code})")
+        if state == "ENABLED":
+            enabled = True
+        elif not enabled and now - t0 > ENABLE_WAIT_S:
+            raise RunError(f"driver did not enable (state {state}, fault {hb.fault_code if hb else '?'})")
+        _check_silence(s, st, now)
+        if progress is not None:
+            progress(min(1.0, st.tick / n_ticks))
+        if st.done:
+            break
+        if now > give_up:
+            raise RunError(f"the plant emulator ran {st.tick} of {n_ticks} ticks in {now - t0:.1f} s")
+    # the judged window ends where the plant ended the profile, not when the bench woke to see it
+    s.t_stream_end_mono = st.done_mono_s if st.done_mono_s > t0 else time.monotonic()
+    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
+    if hb is not None:  # what the driver said last (ENABLED): the stop that follows waits for a change
+        s.heartbeats[s.node_id] = hb
+    s.bus.drain()  # the frames queued while the bench slept: the plant recorded them
+
+
+def _check_silence(s: Any, st: Any, now: float) -> None:
+    for name, last in (("plant-emulator", st.loop_mono_s), ("motor-driver", st.driver_hb_mono_s)):
+        if last <= 0 or now - last <= s.silence_s:
+            continue
+        child = s.children.get(name)
+        if child is None:
+            continue
+        if child.proc.poll() is not None:
+            raise RunError(child.describe_exit())
+        state = child.describe_state()
+        s.writer.event(time.time_ns(), "child_frozen", child=name, pid=child.proc.pid,
+                       silent_s=round(now - last, 4), process_state=state)
+        what = "loop" if name == "plant-emulator" else "heartbeat"
+        raise RunError(f"{name} (pid {child.proc.pid}) is frozen: no {what} for {now - last:.2f} s "
+                       f"(process state: {state})")
+
+
+def plant_stopped_recording(capture: Path, s: Any) -> bool:
+    """True when the plant is gone or has not run its loop for 50 ms (it no longer records)."""
+    child = s.children.get("plant-emulator")
+    if child is None or child.proc.poll() is not None:
+        return True
+    st = read_status(capture)
+    return st is None or time.monotonic() - st.loop_mono_s > 0.05
+
+
+def import_capture(s: Any, capture: Path, t_run: list[int]) -> int:
+    """Copy the rig's capture (frames logged from the handover on) into the run's recording: blocks to
+    /can/capture as they are, control-plane frames to /can/raw and the decoded topics, heartbeats
+    through the session's bookkeeping (the node-state events). Counts the traffic of the streaming
+    window. Returns the frames imported."""
+    writer = s.writer
+    after = getattr(s, "handover_wall_ns", None)
+    n_total, last_ns = 0, None
+    try:
+        for n, first, last, payload in iter_blocks(capture, after_ns=after):
+            writer.capture_block(first, last, n, payload)
+            n_total, last_ns = n_total + n, last
+            if t_run[0] <= first < (t_run[1] or first + 1):
+                dlc = round((len(payload) - 11 * n) / n)  # 11 header bytes a frame: every loop frame has 8
+                writer.traffic[dlc] = writer.traffic.get(dlc, 0) + n
+    except (OSError, ValueError, RecordingError) as exc:  # what came before the bad block is kept
+        writer.event(time.time_ns(), "capture_unreadable", path=str(capture), reason=str(exc), frames_kept=n_total)
+    s.importing = True
+    try:
+        for t_ns, fid, data in iter_control(capture):
+            if after is not None and t_ns < after:
+                continue
+            writer.control_frame(t_ns, fid, data)
+            s.observe(t_ns, fid, data)
+    finally:
+        s.importing = False
+    writer.event(time.time_ns(), "rig_capture_imported", frames=n_total, setpoints_by="plant-emulator")
+    s.capture_imported = True
+    s.record_after_ns = last_ns + 1 if last_ns is not None else (after or 0)
+    return n_total
