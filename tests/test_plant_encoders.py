@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from plant_emulator.encoders import Encoder, EncoderPair, noise_block, noise_blocks
+from plant_emulator.encoders import Encoder, EncoderBatch, noise_block
 from plant_emulator.errors import ModelError
 
 CPR = 2**12
@@ -68,7 +68,7 @@ def test_noise_statistics() -> None:
 
 def test_counts_batch_equals_scalar() -> None:
     seeds, sig = [1, 2, 3, 4], [0.0, 0.5, 2.0, 10.0]
-    noise = noise_blocks(seeds, 200, sig)
+    noise = np.stack([noise_block(s, 200, g) for s, g in zip(seeds, sig)])
     assert noise.shape == (4, 200)
     template = Encoder(counts_per_rev=CPR, offset_counts=17)
     singles = [Encoder(counts_per_rev=CPR, noise_counts=g, seed=s, offset_counts=17) for s, g in zip(seeds, sig)]
@@ -83,14 +83,18 @@ def test_counts_batch_equals_scalar() -> None:
         template.counts_batch(np.zeros(4), 200, noise)
 
 
-def test_encoder_pair() -> None:
-    pair = EncoderPair(Encoder(counts_per_rev=CPR), Encoder(counts_per_rev=2**18, noise_counts=1.0, seed=5))
-    pair.prepare(100)
-    m, j = pair.counts(10 * LSB, 0.5, 42)
-    assert m == 10
-    assert j == math.floor(0.5 * 2**18 / (2 * math.pi) + noise_block(5, 100, 1.0)[42] + 0.5)
-    with pytest.raises(ModelError, match="^joint: "):
-        EncoderPair(Encoder(), "x")  # type: ignore[arg-type]
+def test_encoder_batch_equals_one_encoder_per_run_across_noise_blocks() -> None:
+    """Each run of an EncoderBatch reads what its own Encoder reads, tick by tick, whatever the block size
+    (the noise is drawn in blocks as the ticks come: here blocks of 7 over 50 ticks)."""
+    seeds, sig = [4, 9, 0], [0.0, 1.5, 20.0]
+    batch = EncoderBatch(CPR, sig, seeds, 50, block_ticks=7)
+    singles = [Encoder(counts_per_rev=CPR, noise_counts=g, seed=s) for s, g in zip(seeds, sig)]
+    rng = np.random.default_rng(1)
+    for tick in range(50):
+        angles = rng.uniform(-3, 3, 3)
+        assert list(batch.counts(angles, tick)) == [e.counts(float(a), tick) for e, a in zip(singles, angles)]
+    with pytest.raises(ModelError, match="^seeds: "):
+        EncoderBatch(CPR, sig, seeds[:2], 50)
 
 
 @pytest.mark.parametrize(

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: files allowed a hand-written layout for now (none left: engineer C moved the batch and the plant core);
-#: an entry that no longer holds one fails the test, so the list only shrinks
-PENDING: set[str] = set()
+#: still to move this round by their owners (engineer C: the batch and the plant core); an entry that no
+#: longer holds a hand-written layout fails the test, so the list only shrinks
+PENDING: set[str] = set()  # bench/sim/batch.py and plant_emulator/core.py: clean since issue-8-params
 
 _SHIFT_MASK = {(">>", "4"), ("<<", "4"), ("&", "0xF"), ("&", "0x0F"), ("&", "0xf"), ("&", "0x0f"), ("&", "15")}
 _LITERALS = {"0x7FF", "0x7ff", "2047", "32.767", "32.768"}
