@@ -264,6 +264,9 @@ def _register_roles() -> None:
 
     app.command("emulate", help="Run only the plant emulator (HIL against any driver). Same as `plant-emulator`.")(emulate)
     app.command("drive", help="Run only the motor driver. Same as `motor-driver`.")(drive)
+    from bench.cli_study import register as register_study  # bench sweep, bench compare
+
+    register_study(app)
 
 
 _register_roles()
