@@ -5,10 +5,12 @@ Sample ``s`` of a design with seed ``S`` draws field ``j`` from
 the seed, its index and the field, never on how the samples are split into chunks or over how many
 workers (the Dask executor and the in-process batch therefore compute the same runs).
 
-Model mismatch: every sample pins ``controller.model.*`` to the profile's NOMINAL values (the values
-the profile resolved at load, after ``--set``), so ``--vary rig.k_nm_per_rad=pct(20)`` changes the
-plant while the controller keeps its nominal model; a ``controller.model.*`` field is varied only
-when it is named in ``--vary`` itself.
+Model mismatch: when a rig field the controller models (``rig.J_kgm2``, ``rig.b_nms``,
+``rig.k_nm_per_rad``) is varied, every sample pins the matching ``controller.model.*`` field to the
+profile's NOMINAL value (resolved at load, after ``--set``): a null model in a profile means "the
+rig's value", so without the pin a varied rig would hand the controller the true plant. So
+``--vary rig.k_nm_per_rad=pct(20)`` changes the plant while the controller keeps its nominal model;
+a ``controller.model.*`` field is varied only when it is named in ``--vary`` itself.
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ class Vary:
 
 @dataclass(frozen=True)
 class SweepDesign:
-    """``samples`` runs; sample ``s`` gets :meth:`overrides` (``pins`` first, then the draws)."""
+    """``samples`` runs; sample ``s`` gets :meth:`overrides` (``pins`` first, then the draws).
+
+    ``pins``: the nominal ``controller.model.*`` values held while the matching rig field varies."""
 
     samples: int
     seed: int
@@ -115,7 +119,7 @@ def make_design(profile: Profile, varies: Sequence[str], *, samples: int, seed: 
     if dup:
         raise StudyConfigError(f"{dup[0]} is varied twice", field="--vary")
     m = profile.controller.model
-    nominal = {"controller.model.J_kgm2": m.J_kgm2, "controller.model.b_nms": m.b_nms,
-               "controller.model.k_nm_per_rad": m.k_nm_per_rad}
-    pins = tuple((k, float(nominal[k])) for k in MODEL_FIELDS if k not in keys)
+    # pin the model field of every varied rig field (a null model would follow the varied rig)
+    pins = tuple((k, float(getattr(m, k.rsplit(".", 1)[1]))) for k in MODEL_FIELDS
+                 if k not in keys and "rig." + k.rsplit(".", 1)[1] in keys)
     return SweepDesign(samples=samples, seed=seed, varies=parsed, pins=pins)
