@@ -8,7 +8,6 @@ run was INVALID (``bench compare --mode realtime``).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Annotated
 
@@ -30,7 +29,7 @@ def sweep(profile: ProfileArg,
           seed: Annotated[int, typer.Option("--seed", help="seed of the draws (the result depends only on it)")] = 0,
           set_: SetOpt = None, controllers: ControllersOpt = None,
           dask: Annotated[str | None, typer.Option("--dask", help="local[:N] (a LocalCluster of N worker processes) or tcp://HOST:PORT (a running scheduler)")] = None,
-          chunk: Annotated[int | None, typer.Option("--chunk", help="samples per chunk (one vectorised batch; default 250, smaller on Dask to spread the work)")] = None,
+          chunk: Annotated[int | None, typer.Option("--chunk", help="samples per chunk (one vectorised batch; default 500; on Dask about two per worker thread)")] = None,
           as_json: JsonOpt = False, png: PngOpt = None) -> None:
     """Robustness sweep of PROFILE: the plant (rig.*), the link and noise vary, the controller keeps its nominal model."""
     handle_errors(_sweep)(profile, samples, vary, seed, set_, controllers, dask, chunk, as_json, png)
@@ -43,7 +42,8 @@ def _sweep(profile, samples, vary, seed, set_, controllers, dask, chunk, as_json
     from bench.study.controllers import controller_profiles, parse_controllers
     from bench.study.design import make_design
     from bench.study.errors import StudyConfigError
-    from bench.study.sweep import CHUNK_RUNS, SweepReducer, plan_tasks, run_study, shown_metrics, sweep_table
+    from bench.study.sweep import (CHUNK_RUNS, SweepReducer, dask_chunk_runs, plan_tasks, run_study, shown_metrics,
+                                   sweep_table)
 
     prof = load_profile(profile, set_ or ())
     if not vary:
@@ -58,8 +58,7 @@ def _sweep(profile, samples, vary, seed, set_, controllers, dask, chunk, as_json
     with (dask_client(target) if target is not None else nullcontext()) as client:
         executor = DaskExecutor(client) if client is not None else None
         if chunk is None:
-            chunk = CHUNK_RUNS if executor is None else \
-                max(1, min(CHUNK_RUNS, math.ceil(design.n_runs / (4 * executor.n_threads()))))
+            chunk = CHUNK_RUNS if executor is None else dask_chunk_runs(design.n_runs, executor.n_threads())
         n_tasks = len(plan_tasks(profs, design, chunk))
         reducer = SweepReducer(profs, design.n_runs)
         label = f"sweep {prof.name}: {design.n_runs} x {len(profs)} runs" + (f" on {target.describe()}" if target else "")

@@ -25,12 +25,14 @@ from bench.sim.batch import run_batch
 from bench.study.design import SweepDesign
 from bench.study.errors import StudyConfigError
 
-__all__ = ["CHUNK_RUNS", "ChunkResult", "ChunkTask", "ControllerSummary", "MetricSummary", "SweepReducer",
+__all__ = ["CHUNK_RUNS", "ChunkResult", "ChunkTask", "ControllerSummary", "MetricSummary", "dask_chunk_runs", "SweepReducer",
            "SweepSummary", "metric_sense", "plan_tasks", "run_chunk", "run_in_process", "run_study", "shown_metrics",
            "sweep_table"]
 
-#: samples per chunk (one run_batch call; ~8 B per run-tick of records while it runs)
-CHUNK_RUNS = 250
+#: samples per chunk (one run_batch call, its default chunk: ~8 B per run-tick of records while it
+#: runs). A batch costs a fixed ~0.4 ms per tick plus ~2 ms per run (step profile, this VM), so
+#: chunks smaller than a few hundred runs waste the loop.
+CHUNK_RUNS = 500
 #: metric entries that are not figures to summarise
 _NOT_FIGURES = frozenset({"samples", "mode", "diverged"})
 #: the bad direction of metrics the profile does not limit ("max": larger is worse)
@@ -70,6 +72,8 @@ class ChunkResult:
     passed: np.ndarray
     diverged: np.ndarray
     metrics: dict[str, np.ndarray]
+    #: CPU seconds the chunk took in its process (a figure for benchmarks, not part of the result)
+    cpu_s: float = 0.0
 
 
 def _figure(v: Any) -> float:
@@ -84,6 +88,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     Raises:
         StudyConfigError: a drawn parameter the profile refuses (the message names the samples).
     """
+    cpu0 = time.process_time()
     sets = [task.design.overrides(s) for s in range(task.start, task.stop)]
     try:
         res = run_batch(task.profile, sets, chunk_size=max(1, task.stop - task.start))
@@ -93,7 +98,12 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     names = sorted({k for m in res.metrics for k, v in m.items() if k not in _NOT_FIGURES and not math.isnan(_figure(v))})
     metrics = {k: np.array([_figure(m.get(k)) for m in res.metrics]) for k in names}
     return ChunkResult(task.controller, task.start, task.stop, np.asarray(res.passed, bool).copy(),
-                       np.asarray(res.diverged, bool).copy(), metrics)
+                       np.asarray(res.diverged, bool).copy(), metrics, time.process_time() - cpu0)
+
+
+def dask_chunk_runs(n_runs: int, n_threads: int) -> int:
+    """Samples per chunk on a cluster: about two chunks per worker thread, at most :data:`CHUNK_RUNS`."""
+    return max(1, min(CHUNK_RUNS, math.ceil(n_runs / (2 * max(1, n_threads)))))
 
 
 def plan_tasks(profiles: Mapping[str, Profile], design: SweepDesign, chunk_runs: int = CHUNK_RUNS) -> list[ChunkTask]:
@@ -180,6 +190,8 @@ class SweepSummary:
     controllers: dict[str, ControllerSummary]
     limits: tuple[Limit, ...]
     wall_s: float = 0.0
+    #: CPU seconds of all chunks (wherever they ran); not part of :meth:`as_dict` (not deterministic)
+    cpu_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {"runs": self.runs, "controllers": {k: v.as_dict() for k, v in self.controllers.items()}}
@@ -195,6 +207,7 @@ class SweepReducer:
         self.diverged = {c: np.zeros(n_runs, bool) for c in self.passed}
         self.done = {c: np.zeros(n_runs, bool) for c in self.passed}
         self.values: dict[str, dict[str, np.ndarray]] = {c: {} for c in self.passed}
+        self.cpu_s = 0.0
 
     def add(self, r: ChunkResult) -> None:
         """File one chunk (a chunk that comes twice, e.g. resubmitted, overwrites itself identically)."""
@@ -202,6 +215,7 @@ class SweepReducer:
         self.passed[r.controller][sl] = r.passed
         self.diverged[r.controller][sl] = r.diverged
         self.done[r.controller][sl] = True
+        self.cpu_s += r.cpu_s
         vals = self.values[r.controller]
         for name, arr in r.metrics.items():
             if name not in vals:
@@ -224,7 +238,7 @@ class SweepReducer:
                 ms[name] = MetricSummary(*(None if v is None else float(v) for v in q),
                                          worst=_worst(x, metric_sense(name, limits)), n=int(x.size))
             out[c] = ControllerSummary(self.n_runs, int(self.passed[c].sum()), int(self.diverged[c].sum()), ms)
-        return SweepSummary(self.n_runs, out, tuple(limits), wall_s)
+        return SweepSummary(self.n_runs, out, tuple(limits), wall_s, self.cpu_s)
 
 
 # ---------------------------------------------------------------------------------------------
