@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import bench.sim.batch as batch_mod
 from bench.cli import app
 from bench.profiles import Limit, load_profile
 from bench.sim.batch import build_run_profiles, run_batch
@@ -86,25 +85,25 @@ def test_draws_depend_only_on_seed_and_sample_index():
     assert len(set(ks)) == 10 and all(240.0 <= k <= 360.0 for k in ks)
 
 
-def test_varying_the_rig_keeps_the_controller_on_the_nominal_model(monkeypatch):
-    # a profile file leaves controller.model null ("the rig's value"): dump it that way, so the only
-    # thing between a varied rig and a controller handed the true plant is the design's pinning
-    real = batch_mod.profile_to_dict
+def _as_set(overrides: dict) -> list[str]:
+    return [f"{k}={v!r}" for k, v in overrides.items()]
 
-    def null_model(p):
-        d = real(p)
-        d["controller"]["model"] = None
-        return d
 
-    monkeypatch.setattr(batch_mod, "profile_to_dict", null_model)
+def test_varying_the_rig_keeps_the_controller_on_the_nominal_model():
+    # the shipped file leaves controller.model null ("the rig's value"): loading it with a sample's
+    # overrides as --set, only the design's pinning stands between a varied rig and a controller
+    # handed the true plant
     p = _step()
     d = make_design(p, ["rig.k_nm_per_rad=pct(20)", "rig.J_kgm2=pct(10)"], samples=4, seed=1)
-    runs, _ = build_run_profiles(p, [d.overrides(i) for i in range(4)])
-    assert len({r.rig.k_nm_per_rad for r in runs}) == 4
+    runs = [load_profile("step", [*SHORT, *_as_set(d.overrides(i))]) for i in range(4)]
+    assert len({r.rig.k_nm_per_rad for r in runs}) == 4 and len({r.rig.J_kgm2 for r in runs}) == 4
     assert all(r.controller.model.k_nm_per_rad == 300.0 and r.controller.model.J_kgm2 == 0.025 for r in runs)
+    batch_runs, _ = build_run_profiles(p, [d.overrides(i) for i in range(4)])  # the batch's own path
+    assert [r.rig for r in batch_runs] == [r.rig for r in runs]
+    assert [r.controller.model for r in batch_runs] == [r.controller.model for r in runs]
     # varying the controller's model is explicit
     d2 = make_design(p, ["controller.model.k_nm_per_rad=pct(20)"], samples=3, seed=1)
-    runs2, _ = build_run_profiles(p, [d2.overrides(i) for i in range(3)])
+    runs2 = [load_profile("step", [*SHORT, *_as_set(d2.overrides(i))]) for i in range(3)]
     assert len({r.controller.model.k_nm_per_rad for r in runs2}) == 3
     assert {r.rig.k_nm_per_rad for r in runs2} == {300.0}
 
@@ -281,3 +280,18 @@ def test_compare_lockstep_equals_offline(tmp_path):
     for k in ("rms_error_nm", "settling_time_s", "overshoot_pct", "tau_m_chatter_rms_nm"):
         assert lock.metrics[k] == off.metrics[k], k
     assert np.array_equal(lock.series.tau_s_nm, off.series.tau_s_nm)
+
+
+@pytest.mark.slow
+def test_sweep_progress_bar_on_a_terminal_only():
+    import subprocess
+    import sys
+
+    from test_progress import _stderr_on_a_terminal
+
+    cmd = [sys.executable, "-m", "bench.cli", "sweep", "step", "--set", "duration_s=0.1", "--samples", "4",
+           "--vary", "rig.k_nm_per_rad=pct(10)", "--chunk", "2"]
+    rc, err = _stderr_on_a_terminal(cmd)
+    assert rc in (0, 1) and "sweep step: 4 x 1 runs" in err and "100%" in err, err[-2000:]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode in (0, 1) and "%" not in p.stderr, p.stderr
