@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import math
 import re
-import struct
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
-from bench.driver.core import MAX_TIMEOUT_S
-from bench.driver.core import PARAMS as DRIVER_PARAMS
+from bench.control.baseline import CONTROLLER_KINDS, dob_cutoff_hz, pd_gains
+from bench.driver.params import MAX_TIMEOUT_S, SENT, profile_value, range_problem
+from bench.driver.params import PARAMS as DRIVER_PARAMS
 from bench.profiles._fields import Ctx, Obj, join
 from plant_emulator.models import WeightedLinkParams
 from bench.profiles.signals import Signal, check_signal_range, parse_signal, signal_to_dict
@@ -114,6 +114,25 @@ class ControllerModel:
 
 
 @dataclass(frozen=True, slots=True)
+class PdGains:
+    """PD gains of the baseline controllers (``pd``, ``pd_dob``): on the torque error (N m per N m) and
+    on its rate (s). A null in the file is the tuning rule's value for the controller's model."""
+
+    kp: float
+    kd: float
+
+
+@dataclass(frozen=True, slots=True)
+class DobParams:
+    """The ``pd_dob`` disturbance observer's Q-filter cutoff (Hz); null: the tuning rule's value."""
+
+    cutoff_hz: float
+
+
+_NOMINAL_PD = pd_gains(_PHYS.J_kgm2, _PHYS.b_nms, _PHYS.k_nm_per_rad)
+
+
+@dataclass(frozen=True, slots=True)
 class Controller:
     eps_inv: float
     tau_max: float
@@ -123,6 +142,10 @@ class Controller:
     transport_delay_ticks: int
     Q: Optional[tuple[tuple[float, float], tuple[float, float]]]
     model: ControllerModel
+    #: ``res_clf_qp`` (the paper's controller), ``pd`` or ``pd_dob`` (:mod:`bench.control.baseline`)
+    kind: str = "res_clf_qp"
+    pd: PdGains = PdGains(*_NOMINAL_PD)
+    dob: DobParams = DobParams(dob_cutoff_hz())
 
     @property
     def eps(self) -> float:
@@ -347,8 +370,8 @@ def _or_empty(v: Any) -> Any:
 
 def _counts_per_rev(ctx: Ctx, eo: Any) -> int:
     """An encoder resolution the driver takes: a power of two in its COUNTS_PER_REV range."""
-    _f, lo, hi, _kind = DRIVER_PARAMS["COUNTS_PER_REV"]
-    n = eo.integer("counts_per_rev", 262144, ge=int(lo), le=int(hi))
+    p = DRIVER_PARAMS["COUNTS_PER_REV"]
+    n = eo.integer("counts_per_rev", 262144, ge=int(p.lo), le=int(p.hi))
     if n & (n - 1):
         ctx.fail(eo.at("counts_per_rev"), f"must be a power of two (a real encoder's resolution: 2^10 .. 2^18), got {n}")
     return n
@@ -404,41 +427,28 @@ def _parse_q(ctx: Ctx, path: str, v: Any) -> Optional[tuple[tuple[float, float],
     return (m[0], m[1])  # type: ignore[return-value]
 
 
-def _f32(v: float) -> float:
-    """``v`` as the float32 a ParamSet frame carries it."""
-    return struct.unpack("<f", struct.pack("<f", v))[0] if math.isfinite(v) and abs(v) < 3.4e38 else v
-
-
-def _driver_range(ctx: Ctx, path: str, param: str, value: float) -> None:
-    """A value the driver receives as ParamSet ``param`` must be in the driver's range (the one table of
-    ranges is :data:`bench.driver.core.PARAMS`), as the float32 it travels as: a profile that validates
-    is never refused by the driver."""
-    _field, lo, hi, _kind = DRIVER_PARAMS[param]
-    v = _f32(value)
-    if not lo <= v <= hi:
-        ctx.fail(path, f"{value:g} is outside the driver's range {lo:g} .. {hi:g} (parameter {param})")
-
-
-def _check_driver_ranges(ctx: Ctx, o: Obj, mo: Obj, c: Controller) -> None:
-    _driver_range(ctx, o.at("eps_inv"), "EPS_INV", c.eps_inv)
-    if math.isfinite(c.tau_max):
-        _driver_range(ctx, o.at("tau_max"), "TAU_MAX", c.tau_max)
-    if math.isfinite(c.rate_cutoff_hz):
-        _driver_range(ctx, o.at("rate_cutoff_hz"), "RATE_CUTOFF", c.rate_cutoff_hz)
-    for key, param in (("J_kgm2", "MODEL_J"), ("b_nms", "MODEL_B"), ("k_nm_per_rad", "MODEL_K")):
-        # a model value left null is the rig's: then the rig's field is the one to blame
-        path = mo.at(key) if mo.data.get(key) is not None else f"rig.{key}"
-        _driver_range(ctx, path, param, getattr(c.model, key))
-    if c.Q is not None:
-        for (i, j), param in (((0, 0), "Q11"), ((0, 1), "Q12"), ((1, 1), "Q22")):
-            _driver_range(ctx, join(join(o.at("Q"), i), j), param, c.Q[i][j])
+def _check_driver_ranges(ctx: Ctx, profile: Profile, model_data: Any) -> None:
+    """Every value the bench sends the driver (the one table, :mod:`bench.driver.params`, says where
+    each comes from) must be in the driver's range as the float32 it travels as: a profile that
+    validates is never refused by the driver. A model value left null is the rig's: then the rig's
+    field is the one to blame."""
+    given = model_data if isinstance(model_data, dict) else {}
+    for name in SENT:
+        problem = range_problem(name, profile_value(profile, name))
+        if problem is not None:
+            path = DRIVER_PARAMS[name].profile_path or name
+            key = path.rsplit(".", 1)[-1]
+            if path.startswith("controller.model.") and given.get(key) is None:
+                path = f"rig.{key}"
+            ctx.fail(path, problem)
 
 
 def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
     o = ctx.obj(
         "controller",
         data,
-        ("eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q", "model"),
+        ("kind", "eps_inv", "tau_max", "feedforward", "rate_hz", "rate_cutoff_hz", "transport_delay_ticks", "Q",
+         "model", "pd", "dob"),
     )
     mo = ctx.obj("controller.model", _or_empty(o.raw("model", None)), tuple(ControllerModel.__dataclass_fields__))
     model = ControllerModel(
@@ -459,9 +469,22 @@ def _parse_controller(ctx: Ctx, data: Any, rig: Rig) -> Controller:
         transport_delay_ticks=o.integer("transport_delay_ticks", 0, ge=0, le=10),
         Q=_parse_q(ctx, o.at("Q"), o.raw("Q", None)),
         model=model,
+        kind=o.choice("kind", CONTROLLER_KINDS, "res_clf_qp"),
+        **_parse_baselines(ctx, o, model),
     )
-    _check_driver_ranges(ctx, o, mo, ctrl)
     return ctrl
+
+
+def _parse_baselines(ctx: Ctx, o: Obj, model: ControllerModel) -> dict[str, Any]:
+    """``controller.pd`` (kp, kd) and ``controller.dob`` (cutoff_hz); a null is the tuning rule's value
+    for the controller's model (:func:`bench.control.pd_gains`, :func:`bench.control.dob_cutoff_hz`)."""
+    kp0, kd0 = pd_gains(model.J_kgm2, model.b_nms, model.k_nm_per_rad)
+    po = ctx.obj("controller.pd", _or_empty(o.raw("pd", None)), tuple(PdGains.__dataclass_fields__))
+    kp, kd = po.number("kp", None, ge=0.0, le=1e12), po.number("kd", None, ge=0.0, le=1e9)
+    do = ctx.obj("controller.dob", _or_empty(o.raw("dob", None)), tuple(DobParams.__dataclass_fields__))
+    fq = do.number("cutoff_hz", None, gt=0.0, le=_BIG)
+    return {"pd": PdGains(kp0 if kp is None else kp, kd0 if kd is None else kd),
+            "dob": DobParams(dob_cutoff_hz() if fq is None else fq)}
 
 
 def _parse_setpoint(ctx: Ctx, data: Any, ctrl: Controller) -> Setpoint:
@@ -655,7 +678,7 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         if getattr(tmo, key) < minimum * (1 - 1e-9):
             ctx.fail(join("timeouts", key), f"must be at least {what} ({minimum:g} s), got {getattr(tmo, key):g}")
 
-    return Profile(
+    profile = Profile(
         name=name,
         description=description,
         duration_s=duration,
@@ -672,6 +695,8 @@ def build_profile(data: Any, ctx: Ctx, default_name: str) -> Profile:
         faults=_parse_faults(ctx, top.raw("faults", None)),
         mutant_exemptions=_parse_exemptions(ctx, top.raw("mutant_exemptions", None)),
     )
+    _check_driver_ranges(ctx, profile, _or_empty(top.raw("controller")).get("model"))
+    return profile
 
 
 def _parse_exemptions(ctx: Ctx, data: Any) -> tuple[MutantExemption, ...]:
@@ -733,6 +758,9 @@ def profile_to_dict(p: Profile) -> dict[str, Any]:
             "transport_delay_ticks": c.transport_delay_ticks,
             "Q": None if c.Q is None else [list(r) for r in c.Q],
             "model": {"J_kgm2": c.model.J_kgm2, "b_nms": c.model.b_nms, "k_nm_per_rad": c.model.k_nm_per_rad},
+            "kind": c.kind,
+            "pd": {"kp": c.pd.kp, "kd": c.pd.kd},
+            "dob": {"cutoff_hz": c.dob.cutoff_hz},
         },
         "setpoint": {"rate_hz": p.setpoint.rate_hz, "signal": signal_to_dict(p.setpoint.signal)},
         "disturbances": [d.as_mapping() for d in p.disturbances],
