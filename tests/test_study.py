@@ -15,7 +15,7 @@ from bench.cli import app
 from bench.profiles import Limit, load_profile
 from bench.sim.batch import build_run_profiles, run_batch
 from bench.study.compare import compare
-from bench.study.controllers import controller_profiles, kind_supported, parse_controllers
+from bench.study.controllers import available_controllers, controller_profiles, parse_controllers
 from bench.study.design import make_design
 from bench.study.dists import parse_dist
 from bench.study.errors import StudyConfigError
@@ -206,10 +206,18 @@ def test_controllers_option():
         assert e.value.field == "--controllers"
 
 
-@pytest.mark.skipif(kind_supported(), reason="controller.kind exists: the baselines are available")
-def test_baselines_are_refused_until_the_schema_has_them():
-    with pytest.raises(StudyConfigError, match="--controllers: pd is not available"):
-        controller_profiles(_step(), ["res_clf_qp", "pd"])
+def test_each_controller_runs_the_same_samples_with_its_own_kind():
+    p = _step()
+    d = make_design(p, VARY, samples=5, seed=9)
+    profs = controller_profiles(p, ["res_clf_qp", "pd", "pd_dob"])
+    assert {n: q.controller.kind for n, q in profs.items()} == {"res_clf_qp": "res_clf_qp", "pd": "pd",
+                                                                "pd_dob": "pd_dob"}
+    red = SweepReducer(profs, 5)
+    run_study(profs, d, chunk_runs=2, reducer=red)
+    for name in profs:  # each controller's runs are run_batch on its own profile with the same overrides
+        ref = run_batch(profs[name], [d.overrides(i) for i in range(5)])
+        assert np.array_equal(red.values[name]["rms_error_nm"], ref.metric("rms_error_nm")), name
+    assert not np.array_equal(red.values["pd"]["rms_error_nm"], red.values["res_clf_qp"]["rms_error_nm"])
 
 
 # --------------------------------------------------------------------------------------- CLI
@@ -254,11 +262,15 @@ def test_cli_compare_rows_and_plot(tmp_path):
     png = tmp_path / "c.png"
     r = _invoke(["compare", "step", "sine", "--set", "duration_s=0.2", "--json", "--png", png])
     rows = json.loads(r.stdout)
-    assert [(x["profile"], x["controller"]) for x in rows] == [("step", "res_clf_qp"), ("sine", "res_clf_qp")]
+    ctrls = available_controllers()
+    assert ctrls == ("res_clf_qp", "pd", "pd_dob")
+    assert [(x["profile"], x["controller"]) for x in rows] == [(p, c) for p in ("step", "sine") for c in ctrls]
     assert all({"profile", "controller", "passed", "metrics"} <= set(x) for x in rows)
-    ref = run_batch(load_profile("sine", ["duration_s=0.2"]), [{}])
-    assert rows[1]["metrics"]["rms_error_nm"] == ref.metrics[0]["rms_error_nm"]
-    assert rows[1]["passed"] == bool(ref.passed[0])
+    for x in rows[len(ctrls):]:
+        ref = run_batch(load_profile("sine", ["duration_s=0.2", f"controller.kind={x['controller']}"]), [{}])
+        assert x["metrics"]["rms_error_nm"] == ref.metrics[0]["rms_error_nm"]
+        assert x["passed"] == bool(ref.passed[0])
+    assert len({x["metrics"]["rms_error_nm"] for x in rows[len(ctrls):]}) == 3
     assert r.exit_code == (0 if all(x["passed"] for x in rows) else 1)
     assert png.stat().st_size > 10_000
     table = _invoke(["compare", "step", "--set", "duration_s=0.2"]).stdout
@@ -266,7 +278,8 @@ def test_cli_compare_rows_and_plot(tmp_path):
 
 
 def test_cli_compare_bad_options():
-    for args, needle in ((["--mode", "fast"], "--mode"), (["--controllers", "pd_dob,lqr"], "--controllers")):
+    for args, needle in ((["--mode", "fast"], "--mode"), (["--controllers", "pd_dob,lqr"], "--controllers"),
+                         (["--controllers", "pd,"], "--controllers")):
         r = _invoke(["compare", "step", *args])
         assert r.exit_code == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 

@@ -33,6 +33,9 @@ SCENARIOS: tuple[tuple[str, tuple[str, ...]], ...] = (
 )
 #: metrics of the bench's own side of the link (the same for every controller): not compared
 _BENCH_SIDE = ("setpoint_fidelity_max_nm", "setpoints_missing", "coverage")
+#: shown although no profile limits it: the error against the plant's TRUE spring torque (the judged
+#: errors use the encoders and the nominal stiffness, as the driver does, so they hide a k mismatch)
+_EXTRA = ("rms_true_error_nm",)
 
 
 def _applicable(profile: Any, specs: Sequence[str]) -> tuple[str, ...]:
@@ -48,19 +51,24 @@ def _profile_section(name: str, controllers: Sequence[str], samples: int, seed: 
                      rel: str, executor: Any, chunk: int) -> list[str]:
     p = load_profile(name)
     judged = [lim for lim in p.limits if lim.metric not in _BENCH_SIDE]
+    cols = [lim.metric for lim in judged] + [m for m in _EXTRA if m not in {lim.metric for lim in judged}]
     rows = compare([p], controllers, mode="offline")
     plot_compare(rows, png_dir / f"{name}_nominal.png")
     out = [f"## {name}", "", (p.description or "").strip(), "",
            f"Nominal (offline): ![{name} nominal]({rel}/{name}_nominal.png)", "",
-           "| controller | verdict | " + " | ".join(f"`{lim}`" for lim in judged) + " |",
-           "|---|---|" + "---|" * len(judged)]
+           "| controller | verdict | " + " | ".join(f"`{lim}`" for lim in judged)
+           + "".join(f" | `{m}`" for m in cols[len(judged):]) + " |",
+           "|---|---|" + "---|" * len(cols)]
     for r in rows:
         got = {s: v for s, v, _ok in r.limits}
-        out.append(f"| {r.controller} | {r.verdict} | " + " | ".join(_fmt(got.get(str(lim))) for lim in judged) + " |")
-    out += ["", f"Under mismatch ({samples} samples per scenario and controller, seed {seed}; "
-            "each cell: p50 / worst):", "",
-            "| scenario | controller | pass rate | " + " | ".join(f"`{lim.metric}`" for lim in judged) + " |",
-            "|---|---|---|" + "---|" * len(judged)]
+        bad = {s for s, _v, ok in r.limits if not ok}
+        cells = [_fmt(got.get(str(lim))) + (" **!**" if str(lim) in bad else "") for lim in judged]
+        cells += [_fmt(r.metrics.get(m)) for m in cols[len(judged):]]
+        out.append(f"| {r.controller} | {r.verdict} | " + " | ".join(cells) + " |")
+    out += ["", f"Under mismatch ({samples} samples per scenario, the same samples for every controller, "
+            f"seed {seed}; each cell: p50 / worst):", "",
+            "| scenario | controller | pass rate | " + " | ".join(f"`{m}`" for m in cols) + " |",
+            "|---|---|---|" + "---|" * len(cols)]
     profs = controller_profiles(p, controllers)
     for scen, specs in SCENARIOS:
         vary = _applicable(p, specs)
@@ -71,8 +79,8 @@ def _profile_section(name: str, controllers: Sequence[str], samples: int, seed: 
         s = run_study(profs, design, executor=executor, chunk_runs=chunk, reducer=red)
         for c, cs in s.controllers.items():
             cells = []
-            for lim in judged:
-                m = cs.metrics.get(lim.metric)
+            for metric in cols:
+                m = cs.metrics.get(metric)
                 cells.append("-" if m is None else f"{_fmt(m.p50)} / {_fmt(m.worst)}")
             out.append(f"| {scen} | {c} | {100 * cs.pass_rate:.0f} % | " + " | ".join(cells) + " |")
         if scen == "all three":
@@ -99,7 +107,12 @@ def write_comparison(path: str | Path, *, samples: int = 40, seed: int = 1, prof
              "`bench sweep` Monte Carlo sweeps in which the plant varies and the controller keeps the "
              "profile's nominal model (`controller.model` pinned). Scenarios: "
              + "; ".join(f"{n}: `{' '.join(s)}`" for n, s in SCENARIOS)
-             + " (link mass only on the weighted-link profiles).", ""]
+             + " (link mass only on the weighted-link profiles). `!` marks a failed limit. The judged "
+             "errors are measured as the bench measures them (encoders x the nominal stiffness); "
+             "`rms_true_error_nm` is the error of the plant's true spring torque, which a stiffness "
+             "mismatch shows and the judged errors do not. `zero_effort_transient_fraction` (step) is the "
+             "paper's Fig. 2 claim about the RES-CLF QP (zero effort while the CLF constraint is inactive): "
+             "a PD loop commands effort at every tick by design.", ""]
     rel = os.path.relpath(png_dir, out.parent)
     for name in names:
         if progress is not None:
