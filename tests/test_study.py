@@ -242,6 +242,7 @@ def test_cli_sweep_json_shape_and_exit_code(tmp_path):
 
 @pytest.mark.parametrize("args, needle", [
     (["--samples", "0", "--vary", "rig.b_nms=pct(5)"], "--samples"),
+    (["--samples", "-4", "--vary", "rig.b_nms=pct(5)"], "--samples"),
     (["--samples", "2", "--vary", "rig.nope=pct(5)"], "--vary"),
     (["--samples", "2", "--vary", "rig.b_nms=uniform(1,1)"], "a < b"),
     (["--samples", "2", "--vary", "rig.b_nms=normal(1,-2)"], "sigma > 0"),

@@ -92,3 +92,16 @@ def test_a_worker_killed_inside_a_chunk_costs_a_resubmission_not_the_result(clie
     assert remote == local
     _assert_same(red_local, red_remote)
     client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
+
+
+def test_cli_sweep_on_a_local_cluster_prints_the_in_process_result():
+    from typer.testing import CliRunner
+
+    from bench.cli import app
+
+    args = ["sweep", "step", "--set", "duration_s=0.1", "--samples", "12", "--seed", "3", "--json",
+            "--vary", "rig.k_nm_per_rad=pct(20)", "--vary", "controller.transport_delay_ticks=uniform(0,2)"]
+    local = CliRunner().invoke(app, args)
+    remote = CliRunner().invoke(app, [*args, "--dask", "local:2"])
+    assert remote.exit_code == local.exit_code and local.exit_code in (0, 1), remote.output
+    assert remote.stdout == local.stdout and '"runs": 12' in local.stdout

@@ -32,8 +32,9 @@ __all__ = ["MODEL_FIELDS", "SweepDesign", "Vary", "make_design", "parse_vary"]
 #: the controller's plant model: pinned to the nominal values unless varied explicitly
 MODEL_FIELDS: tuple[str, ...] = ("controller.model.J_kgm2", "controller.model.b_nms",
                                  "controller.model.k_nm_per_rad")
-#: the largest --samples (a bound against typos; 10^7 runs are ~1 GB of metric arrays)
-MAX_SAMPLES = 10_000_000
+#: the largest --samples: the reducer keeps one float per run and metric (~25 metrics: ~200 B per run
+#: and controller, 200 MB at this bound)
+MAX_SAMPLES = 1_000_000
 
 
 @dataclass(frozen=True)
