@@ -36,32 +36,23 @@ def sweep(profile: ProfileArg,
 
 
 def _sweep(profile, samples, vary, seed, set_, controllers, dask, chunk, as_json, png) -> None:
-    from contextlib import nullcontext
-
     from bench.profiles import load_profile
     from bench.study.controllers import controller_profiles, parse_controllers
+    from bench.study.dask_exec import chunk_runs_for, open_executor
     from bench.study.design import make_design
     from bench.study.errors import StudyConfigError
-    from bench.study.sweep import (CHUNK_RUNS, SweepReducer, dask_chunk_runs, plan_tasks, run_study, shown_metrics,
-                                   sweep_table)
+    from bench.study.sweep import SweepReducer, plan_tasks, run_study, shown_metrics, sweep_table
 
     prof = load_profile(profile, set_ or ())
     if not vary:
         raise StudyConfigError("at least one --vary KEY=DIST is needed", field="--vary")
     design = make_design(prof, vary, samples=samples, seed=seed)
     profs = controller_profiles(prof, parse_controllers(controllers, prof))
-    target = None
-    if dask is not None:
-        from bench.study.dask_exec import DaskExecutor, dask_client, parse_dask
-
-        target = parse_dask(dask)
-    with (dask_client(target) if target is not None else nullcontext()) as client:
-        executor = DaskExecutor(client) if client is not None else None
-        if chunk is None:
-            chunk = CHUNK_RUNS if executor is None else dask_chunk_runs(design.n_runs, executor.n_threads())
+    with open_executor(dask) as executor:
+        chunk = chunk if chunk is not None else chunk_runs_for(executor, design.n_runs)
         n_tasks = len(plan_tasks(profs, design, chunk))
         reducer = SweepReducer(profs, design.n_runs)
-        label = f"sweep {prof.name}: {design.n_runs} x {len(profs)} runs" + (f" on {target.describe()}" if target else "")
+        label = f"sweep {prof.name}: {design.n_runs} x {len(profs)} runs" + (f" on {dask}" if dask else "")
         with progress_bar(label, enabled=not as_json, total=n_tasks) as bar:
             summary = run_study(profs, design, executor=executor, chunk_runs=chunk, reducer=reducer,
                                 progress=lambda done: bar(done))

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from contextlib import nullcontext
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,16 +17,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dask", default=None, help="local[:N] or tcp://HOST:PORT")
     ap.add_argument("--profile", action="append", default=None, help="only this profile (repeatable)")
     a = ap.parse_args(argv)
-    from bench.study.dask_exec import DaskExecutor, dask_client, parse_dask
+    from bench.study.dask_exec import chunk_runs_for, open_executor
     from bench.study.doc import write_comparison
-    from bench.study.sweep import CHUNK_RUNS, dask_chunk_runs
 
     cmd = "python benchmarks/comparison_doc.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    with (dask_client(parse_dask(a.dask)) if a.dask else nullcontext()) as client:
-        ex = DaskExecutor(client) if client is not None else None
-        chunk = CHUNK_RUNS if ex is None else dask_chunk_runs(a.samples, ex.n_threads())
-        out = write_comparison(a.out, samples=a.samples, seed=a.seed, profiles=a.profile, executor=ex, chunk=chunk,
-                               command=cmd.strip(), progress=lambda n: print(f"{n} ...", file=sys.stderr, flush=True))
+    with open_executor(a.dask) as ex:
+        out = write_comparison(a.out, samples=a.samples, seed=a.seed, profiles=a.profile, executor=ex,
+                               chunk=chunk_runs_for(ex, a.samples), command=cmd.strip(),
+                               progress=lambda n: print(f"{n} ...", file=sys.stderr, flush=True))
     print(out)
     return 0
 

@@ -24,9 +24,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.study.errors import ClusterError, StudyConfigError
-from bench.study.sweep import ChunkResult, ChunkTask
+from bench.study.sweep import CHUNK_RUNS, ChunkResult, ChunkTask, dask_chunk_runs
 
-__all__ = ["START_TOPIC", "DaskExecutor", "DaskTarget", "dask_client", "parse_dask"]
+__all__ = ["START_TOPIC", "DaskExecutor", "DaskTarget", "chunk_runs_for", "dask_client", "open_executor",
+           "parse_dask"]
 
 START_TOPIC = "bench-sweep-chunk-start"
 _LOCAL_RE = re.compile(r"^local(?::(\d+))?$")
@@ -153,3 +154,18 @@ class DaskExecutor:
         finally:
             if live:
                 self.client.cancel(list(live))
+
+
+@contextmanager
+def open_executor(spec: str | None) -> Iterator[DaskExecutor | None]:
+    """``--dask SPEC``: a :class:`DaskExecutor` on that cluster (closed afterwards), or None (in process)."""
+    if spec is None:
+        yield None
+        return
+    with dask_client(parse_dask(spec)) as client:
+        yield DaskExecutor(client)
+
+
+def chunk_runs_for(executor: DaskExecutor | None, n_runs: int) -> int:
+    """The default chunk: :data:`CHUNK_RUNS` in process, about two per worker thread on a cluster."""
+    return CHUNK_RUNS if executor is None else dask_chunk_runs(n_runs, executor.n_threads())
