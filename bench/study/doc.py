@@ -9,6 +9,7 @@ metric, and histograms of the combined scenario.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -44,26 +45,27 @@ def _applicable(profile: Any, specs: Sequence[str]) -> tuple[str, ...]:
 
 
 def _fmt(v: float | None) -> str:
-    return "-" if v is None else f"{v:.4g}"
+    return "-" if v is None or not math.isfinite(v) else f"{v:.4g}"
 
 
 def _profile_section(name: str, controllers: Sequence[str], samples: int, seed: int, png_dir: Path,
                      rel: str, executor: Any, chunk: int) -> list[str]:
     p = load_profile(name)
     judged = [lim for lim in p.limits if lim.metric not in _BENCH_SIDE]
-    cols = [lim.metric for lim in judged] + [m for m in _EXTRA if m not in {lim.metric for lim in judged}]
+    cols = list(dict.fromkeys([lim.metric for lim in judged] + list(_EXTRA)))  # a band is one column
+    extra = [m for m in _EXTRA if m not in {lim.metric for lim in judged}]
     rows = compare([p], controllers, mode="offline")
     plot_compare(rows, png_dir / f"{name}_nominal.png")
     out = [f"## {name}", "", (p.description or "").strip(), "",
            f"Nominal (offline): ![{name} nominal]({rel}/{name}_nominal.png)", "",
            "| controller | verdict | " + " | ".join(f"`{lim}`" for lim in judged)
-           + "".join(f" | `{m}`" for m in cols[len(judged):]) + " |",
-           "|---|---|" + "---|" * len(cols)]
+           + "".join(f" | `{m}`" for m in extra) + " |",
+           "|---|---|" + "---|" * (len(judged) + len(extra))]
     for r in rows:
         got = {s: v for s, v, _ok in r.limits}
         bad = {s for s, _v, ok in r.limits if not ok}
         cells = [_fmt(got.get(str(lim))) + (" **!**" if str(lim) in bad else "") for lim in judged]
-        cells += [_fmt(r.metrics.get(m)) for m in cols[len(judged):]]
+        cells += [_fmt(r.metrics.get(m)) for m in extra]
         out.append(f"| {r.controller} | {r.verdict} | " + " | ".join(cells) + " |")
     out += ["", f"Under mismatch ({samples} samples per scenario, the same samples for every controller, "
             f"seed {seed}; each cell: p50 / worst):", "",
