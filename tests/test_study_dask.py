@@ -52,6 +52,9 @@ def test_local_cluster_is_loopback_with_two_worker_processes(client):
     assert len(info["workers"]) == 2
     assert client.scheduler.address.startswith("tcp://127.0.0.1:")
     assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
+    # every listening HTTP server (no dashboard: health routes only) is on loopback too
+    assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.http_server.address) == "127.0.0.1"
+    assert set(client.run(lambda dask_worker: dask_worker.http_server.address).values()) == {"127.0.0.1"}
     pids = client.run(os.getpid)
     assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
 

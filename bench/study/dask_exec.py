@@ -85,6 +85,8 @@ def dask_client(target: DaskTarget) -> Iterator[Any]:
         if target.address is None:
             cluster = distributed.LocalCluster(n_workers=target.n_workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", dashboard_address=None,
+                                               # no dashboard; its health routes on a free loopback port
+                                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                silence_logs=logging.ERROR)
             client = distributed.Client(cluster)
         else:
