@@ -69,7 +69,7 @@ def _on_bus(profile: Profile, controller: str, mode: str, out_dir: Path) -> Comp
     from bench.recording.reader import stream_recording
     from bench.report.judge import recording_codec, recording_series
     from bench.runner.run import RunOptions, run_on_bus
-    from bench.sim.offline import default_output
+    from bench.recording.metadata import default_output
 
     out = default_output(profile, f"{mode}-{controller}", out_dir)
     cfg = bus_config_from_options(None, None, None, False, None, None)
