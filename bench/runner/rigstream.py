@@ -126,20 +126,8 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
 
 
 def _check_silence(s: Any, st: Any, now: float) -> None:
-    for name, last in (("plant-emulator", st.loop_mono_s), ("motor-driver", st.driver_hb_mono_s)):
-        if last <= 0 or now - last <= s.silence_s:
-            continue
-        child = s.children.get(name)
-        if child is None:
-            continue
-        if child.proc.poll() is not None:
-            raise RunError(child.describe_exit())
-        state = child.describe_state()
-        s.writer.event(time.time_ns(), "child_frozen", child=name, pid=child.proc.pid,
-                       silent_s=round(now - last, 4), process_state=state)
-        what = "loop" if name == "plant-emulator" else "heartbeat"
-        raise RunError(f"{name} (pid {child.proc.pid}) is frozen: no {what} for {now - last:.2f} s "
-                       f"(process state: {state})")
+    s.check_frozen("plant-emulator", st.loop_mono_s, now, what="loop")
+    s.check_frozen("motor-driver", st.driver_hb_mono_s, now)
 
 
 def plant_stopped_recording(capture: Path, s: Any) -> bool:

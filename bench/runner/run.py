@@ -44,29 +44,27 @@ from bench.driver.core import MAX_TIMEOUT_S, DriverConfig
 from bench.errors import ConfigError, ProtocolError, RunError, TransportError
 from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
-from bench.protocol import Codec, frames
+from bench.protocol import Codec
 from bench.recording.writer import RunWriter
 from bench.recording.amend import add_metrics
 from bench.recording.rigcapture import control_path, rig_capture_path
 from bench.report.judge import TIMING_EVENT, Report, judge_recording
 from bench.procutil import NoGC, SigintLatch, Stall
 from bench.runner import rigstream, rigtime
+from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
 from bench.runner.timing import traffic_from_counts
 from bench.session import BenchFrames
 from bench.recording.metadata import recording_metadata
-from bench.transport import Bus, BusConfig, open_bus
+from bench.transport import BusConfig, open_bus
 
 LOCKSTEP_TIMEOUT_S = 10.0  # the bench's own lockstep stall detection
 #: driver watchdogs in lockstep: the longest a driver accepts (wall-clock stalls must not change the run)
 LOCKSTEP_WATCHDOG_S = MAX_TIMEOUT_S
 STOP_RESEND_S = 0.02  # a stop not acknowledged by a heartbeat within this is sent again
 SHUTDOWN_STOPS = 5
-#: a child without a heartbeat this long while streaming is frozen (heartbeats every 20 ms; this
-#: host stalls processes up to ~20 ms)
-HEARTBEAT_SILENCE_S = 0.5  # at least; 2.5x the profile's longest watchdog when that is longer
 #: after an abort, keep recording this long (the watchdog reactions of the nodes: 20-50 ms timeouts)
 LINGER_S = 0.15
 #: realtime: write the captured frames to the file at least this often (a killed bench loses less)
@@ -134,205 +132,6 @@ class RunOutcome:
         return self.report.verdict if self.report is not None else "ABORTED"
 
 
-class _Session:
-    """The bench node of one run: sends, records every frame it hears, watches heartbeats."""
-
-    def __init__(self, bus: Bus, writer: RunWriter, codec: Codec, children: Children, node_id: int) -> None:
-        self.bus, self.writer, self.codec, self.children = bus, writer, codec, children
-        self.node_id = node_id
-        self.heartbeats: dict[int, Any] = {}
-        self.acks: dict[str, str] = {}
-        self.grants: list[frames.SessionGrantFrame] = []
-        self.session = 0  # the session granted to this bench (ParamAck frames are checked against it)
-        self.last_cmd_seq: int | None = None
-        self.commands = 0
-        self.cpu_pct: float | None = None  # the bench's own CPU use while streaming (realtime)
-        self.ticks_since_start = 0  # encoder frames heard since the first setpoint
-        self.bad_frames = 0
-        self._streaming = False
-        self._sp_id = codec.frame_id("TorqueSetpoint", node_id)
-        self._enc_id = codec.frame_id("EncoderFeedback", node_id)
-        self._hb_class = codec.spec("Heartbeat").message_class
-        self._ack_id = codec.frame_id("ParamAck", node_id)
-        self._grant_id = codec.frame_id("SessionGrant", node_id)
-        self._cmd_id = codec.frame_id("MotorCommand", node_id)
-        self._echo_seq = codec.field_reader("MotorCommand", "EchoSeq")
-        self._next_child_check = 0.0
-        self._plant_node = codec.node_ids["PLANT"]
-        self._node_state: dict[int, tuple[str, str]] = {}
-        self._last_hb: dict[int, float] = {}
-        self.t_first_setpoint: float | None = None  # time.time() of the first setpoint sent
-        self.process_faults: ProcessFaults | None = None
-        self.watch_silence = False  # set while streaming with children
-        self.silence_s = HEARTBEAT_SILENCE_S
-        self._next_flush = 0.0
-        self.flush_period_s: float | None = None
-        self.live: Any = None  # a bench.live.LiveView when the run is watched live
-        self.t_profile_mono: float | None = None  # time.monotonic() of the profile's setpoint 0
-        self.t_stream_end_mono: float | None = None
-        self.bench_stalls: list[Stall] = []  # setpoints sent more than a setpoint period late
-        self.driver_fault: tuple[float, str] | None = None  # (time.monotonic(), code) first FAULT heard
-        #: False while the rig records the run (bench/runner/rigstream.py): frames heard are observed only
-        self.record = True
-        self.record_after_ns = 0  # frames logged before this were recorded by the rig
-        self.handover_wall_ns: int | None = None
-        self.capture_imported = False
-        self.importing = False  # the rig's control-plane frames are being imported (node-state events)
-        self.tap: _WireTap | None = None
-
-    def send(self, frame: tuple[int, bytes]) -> None:
-        """Record what is queued, then send and record the frame: the recording's order is the
-        order in which the bench heard and acted (what was on the bus before each setpoint). The
-        bus is a :class:`_WireTap` (under the bench's FaultyBus, if any): it records what actually
-        went on the wire."""
-        self.drain()
-        self.bus.send(*frame)
-        if self.live is not None:  # the bench's own frames (setpoints) are part of the view too
-            self.live.frame(*frame)
-        if frame[0] == self._sp_id:
-            if self.t_first_setpoint is None:
-                self.t_first_setpoint = time.time()
-            self._streaming = True
-
-    def pump(self, timeout_s: float) -> None:
-        """Receive (and record) frames for up to ``timeout_s``, stopping early after one frame."""
-        fr = self.bus.recv(timeout_s)
-        self._check_children()
-        if fr is not None:
-            self._take(fr)
-        self._housekeeping()
-
-    def _housekeeping(self) -> None:
-        """Process faults that are due; the time-bounded flush of the recording."""
-        if self.process_faults is not None and self.t_first_setpoint is not None:
-            self.process_faults.poll(time.time() - self.t_first_setpoint)
-        if self.flush_period_s is not None:
-            now = time.monotonic()
-            if now >= self._next_flush:
-                self._next_flush = now + self.flush_period_s
-                flush_recording(self.writer)
-
-    def _check_children(self, silence: bool = False) -> None:
-        now = time.monotonic()
-        if now >= self._next_child_check:
-            self._next_child_check = now + 0.01
-            dead = self.children.dead()
-            if dead is not None:
-                raise RunError(dead.describe_exit())
-            if silence and self.watch_silence:
-                self._check_silence(now)
-
-    def _check_silence(self, now: float) -> None:
-        for node, name in ((self.node_id, "motor-driver"), (self._plant_node, "plant-emulator")):
-            last = self._last_hb.get(node)
-            if last is None or now - last <= self.silence_s:
-                continue
-            child = self.children.get(name)
-            if child is None:
-                continue
-            if child.proc.poll() is not None:
-                raise RunError(child.describe_exit())
-            state = child.describe_state()
-            self.writer.event(time.time_ns(), "child_frozen", child=name, pid=child.proc.pid,
-                              silent_s=round(now - last, 4), process_state=state)
-            raise RunError(f"{name} (pid {child.proc.pid}) is frozen: no heartbeat for {now - last:.2f} s "
-                           f"(process state: {state})")
-
-    def _take(self, fr) -> None:
-        fid, data = fr.arbitration_id, fr.data
-        t_ns = int(fr.timestamp_s * 1e9)
-        if self.record and t_ns >= self.record_after_ns:
-            self.writer.frame(t_ns, fid, data)
-        if self.live is not None:
-            self.live.frame(fid, data)
-        self.observe(t_ns, fid, data)
-
-    def observe(self, t_ns: int, fid: int, data: bytes) -> None:
-        """What a frame tells the bench: heartbeats (node-state events), acks, grants, commands."""
-        if fid == self._enc_id:
-            self.ticks_since_start += self._streaming
-        elif fid == self._cmd_id:
-            if len(data) == 8 and self.codec.check_e2e("MotorCommand", data, self.node_id):
-                self.last_cmd_seq = self._echo_seq(data)
-                self.commands += 1
-        elif (ids := self.codec.split_id(fid))[0] == self._hb_class:
-            node = ids[1]
-            if self.codec.check_e2e("Heartbeat", data, node):
-                try:
-                    hb = self.heartbeats[node] = frames.parse_heartbeat(self.codec, data)
-                except ProtocolError:  # valid CRC, content outside the DBC: recorded, counted, not used
-                    self.bad_frames += 1
-                    return
-                self._last_hb[node] = time.monotonic()
-                key = (hb.state, hb.fault_code)
-                if node == self.node_id and hb.state == "FAULT" and self.driver_fault is None:
-                    self.driver_fault = (time.monotonic(), hb.fault_code)
-                if self._node_state.get(node) != key and (self.record or self.importing):  # else: at import
-                    self._node_state[node] = key
-                    kind = ("driver_state" if node == self.node_id else
-                            "plant_state" if node == self._plant_node else "node_state")
-                    self.writer.event(t_ns, kind, node_id=node, state=hb.state,
-                                      fault=hb.fault_code, rejected_frames=hb.rejected_frames)
-        elif fid == self._ack_id:
-            if not self.codec.check_e2e("ParamAck", data, self.node_id, self.session):
-                self.bad_frames += 1
-                return
-            try:
-                f = frames.parse_param_ack(self.codec, data)
-            except ProtocolError:
-                self.bad_frames += 1
-                return
-            self.acks[f.param_name or str(f.param_id)] = f.result
-        elif fid == self._grant_id:
-            if len(data) == 8 and self.codec.check_e2e("SessionGrant", data, self.node_id):
-                self.grants.append(frames.parse_session_grant(self.codec, data))
-
-    def drain(self, check: bool = True) -> int:
-        """Record every frame already queued, without sleeping; returns how many."""
-        service = getattr(self.bus, "service", None)
-        if service is not None:
-            service()
-        frames_ = self.bus.drain()
-        for fr in frames_:
-            self._take(fr)
-        if check:
-            self._check_children(silence=True)
-            self._housekeeping()
-        return len(frames_)
-
-    def wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not done():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise RunError(f"no {what} within {timeout_s:g} s")
-            self.pump(min(left, 0.05))
-
-
-class _WireTap:
-    """The bench's bus with every sent frame recorded as it goes on the wire (injected ones too)."""
-
-    def __init__(self, bus: Bus, writer: RunWriter) -> None:
-        self._bus, self._writer = bus, writer
-        self.recv, self.drain, self.close = bus.recv, bus.drain, bus.close
-        self.record = True  # False while the rig records (it hears what the bench sends)
-
-    def send(self, arbitration_id: int, data: bytes) -> None:
-        self._bus.send(arbitration_id, data)
-        if self.record:
-            self._writer.frame(time.time_ns(), arbitration_id, data)
-
-    def __getattr__(self, name: str) -> Any:
-        if name.startswith("_"):
-            raise AttributeError(name)
-        return getattr(self._bus, name)
-
-
-def flush_recording(writer: RunWriter) -> None:
-    """Put everything recorded so far into the file (captured frames, the open chunk, the stream)."""
-    writer.flush()
-
-
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
                 fault_files: dict[str, tuple[Path, Path]] | None = None,
                 driver_stats_path: Path | None = None, rig_sequences: bool = False) -> tuple[list[str], list[str]]:
@@ -385,7 +184,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     t_run = [0, 0]
     bus = None
     bf: BenchFrames | None = None
-    s: _Session | None = None
+    s: BenchNode | None = None
     fault_files: dict[str, tuple[Path, Path]] = {}
     pfaults: ProcessFaults | None = None
     live: Any = None
@@ -398,9 +197,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     capture = rig_capture_path(Path(opts.output))
     try:
         raw_bus = open_bus(opts.bus)
-        tap = _WireTap(raw_bus, writer)
+        tap = WireTap(raw_bus, writer)
         bus = wrap_bench_bus(tap, profile, codec, writer, opts.driver_node_id)
-        s = _Session(bus, writer, codec, children, opts.driver_node_id)
+        s = BenchNode(bus, writer, codec, children, opts.driver_node_id)
         s.tap = tap
         if opts.live is not None:
             from bench.live import LiveView
@@ -485,7 +284,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     return RunOutcome(Path(opts.output), report, timing, aborted, invalid, finished_s)
 
 
-def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: _Session | None,
+def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: BenchNode | None,
                       aborted: str | None, fault_files: dict[str, tuple[Path, Path]], stats_path: Path,
                       driver_stats_path: Path, workdir: Path, t_run: list[int]) -> tuple[dict[str, Any], bool]:
     """After the children are gone: their logs, stats and stalls into the recording, which is then
@@ -510,7 +309,7 @@ def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: 
     return timing, bool(aborted) and invalid is not None
 
 
-def _resume_recording(s: _Session, capture: Path, t_run: list[int]) -> None:
+def _resume_recording(s: BenchNode, capture: Path, t_run: list[int]) -> None:
     """The plant stopped recording before the run ended: import what it recorded, then record what
     the bench hears after it (frames queued before the plant's last one are its, already imported)."""
     rigstream.import_capture(s, capture, t_run)
@@ -534,12 +333,12 @@ def _with_hook(progress, hook, children: Children):
     return both
 
 
-def _driver_state(s: _Session) -> str | None:
+def _driver_state(s: BenchNode) -> str | None:
     hb = s.heartbeats.get(s.node_id)
     return hb.state if hb is not None else None
 
 
-def _startup(s: _Session, opts: RunOptions, codec: Codec) -> None:
+def _startup(s: BenchNode, opts: RunOptions, codec: Codec) -> None:
     plant_node = codec.node_ids["PLANT"]
     need = [s.node_id] if opts.attach else [s.node_id, plant_node]
     s.wait(lambda: all(n in s.heartbeats for n in need), opts.startup_timeout_s,
@@ -552,7 +351,7 @@ def _startup(s: _Session, opts: RunOptions, codec: Codec) -> None:
                            f"{codec.protocol_version}: refusing to enable")
 
 
-def _open_session(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
+def _open_session(s: BenchNode, bf: BenchFrames, opts: RunOptions) -> None:
     """Take the driver over: stop it if a previous bench left it ENABLED (a stop needs no session),
     ask for a session, bind every later frame to the granted one, clear a latched FAULT."""
     if _driver_state(s) == "ENABLED":
@@ -569,7 +368,7 @@ def _open_session(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
         s.wait(lambda: _driver_state(s) == "DISABLED", opts.reply_timeout_s, "DISABLED driver before configuring")
 
 
-def send_stop(s: _Session, bf: BenchFrames, command: str, timeout_s: float,
+def send_stop(s: BenchNode, bf: BenchFrames, command: str, timeout_s: float,
               resend_s: float = STOP_RESEND_S) -> None:
     """Send ``command`` (DISABLE or ESTOP) and repeat it every ``resend_s`` until the driver's
     heartbeat shows it is no longer ENABLED (a lost or refused stop frame is never the last word)."""
@@ -585,7 +384,7 @@ def send_stop(s: _Session, bf: BenchFrames, command: str, timeout_s: float,
             raise RunError(f"driver still ENABLED {timeout_s:g} s after {command} (sent repeatedly)")
 
 
-def _configure(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
+def _configure(s: BenchNode, bf: BenchFrames, opts: RunOptions) -> None:
     _open_session(s, bf, opts)
     timeout = LOCKSTEP_WATCHDOG_S if opts.mode == "lockstep" else None
     for name, frame in bf.params(encoder_timeout_s=timeout, setpoint_timeout_s=timeout,
@@ -597,7 +396,7 @@ def _configure(s: _Session, bf: BenchFrames, opts: RunOptions) -> None:
             raise RunError(f"driver refused parameter {name}: {s.acks[name]}")
 
 
-def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -> None:
+def _stream_realtime(s: BenchNode, bf: BenchFrames, profile: Profile, progress) -> None:
     period = bf.setpoint_period_ticks * bf.dt_s
     n_sp = int(math.ceil(profile.n_ticks / bf.setpoint_period_ticks))
     s.send(bf.setpoint(0))
@@ -645,7 +444,7 @@ def _stream_realtime(s: _Session, bf: BenchFrames, profile: Profile, progress) -
     s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
-def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOptions, progress,
+def _stream_lockstep(s: BenchNode, bf: BenchFrames, profile: Profile, opts: RunOptions, progress,
                      rig_sequences: bool = False) -> None:
     """Setpoint 0, then (unless the plant sends them, ``rig_sequences``) setpoint k once the command
     for tick k*m - 1 is on the bus; until every tick's command was heard."""
@@ -674,10 +473,10 @@ def _stream_lockstep(s: _Session, bf: BenchFrames, profile: Profile, opts: RunOp
             raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
 
 
-def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter, s: _Session | None = None) -> None:
+def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter, s: BenchNode | None = None) -> None:
     """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway),
     repeated until a heartbeat shows it is not ENABLED (at most SHUTDOWN_STOPS times).
-    ``bus`` records what it sends (:class:`_WireTap`, under the bench's FaultyBus if any)."""
+    ``bus`` records what it sends (:class:`WireTap`, under the bench's FaultyBus if any)."""
     try:
         for _ in range(SHUTDOWN_STOPS):
             bus.send(*bf.control("DISABLE"))
@@ -694,7 +493,7 @@ def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter, s: _Session | None =
         pass
 
 
-def _linger(s: _Session, duration_s: float) -> None:
+def _linger(s: BenchNode, duration_s: float) -> None:
     """After an abort: keep recording what the nodes say (their watchdog reactions) for a moment."""
     end = time.monotonic() + duration_s
     try:
