@@ -17,7 +17,7 @@ The CAN frame carries 18-bit counts, hence ``counts_per_rev`` in ``[2**8, 2**18]
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence
 
 import numpy as np
 

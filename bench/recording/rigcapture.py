@@ -37,13 +37,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.errors import RecordingError
+from bench.recording.writer import CAPTURE_HEAD, pack_capture, unpack_capture
 
 MAGIC = b"SEARIG1\0"
 #: magic, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns, heartbeat, tick, flags,
 #: the loop instant of the tick that ended the profile (0 until then)
 HEADER = struct.Struct("<8sQQqqq8sIIq")
 BLOCK = struct.Struct("<IIqq")  # frames, payload bytes, first log time, last log time
-_FRAME = struct.Struct("<qHB")
+_FRAME = CAPTURE_HEAD  # a frame as in a /can/capture payload
 FLAG_STARTED = 1
 FLAG_DONE = 2
 #: frames per block (the size of one /can/capture message)
@@ -186,8 +187,6 @@ def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[in
     read through a map of the file (memory does not grow with its length). ``after_ns``: frames logged
     before it are left out (a block is unpacked only when it straddles the limit). Raises
     :class:`RecordingError` naming the file at a block that is not valid (what came before was given)."""
-    from bench.recording.writer import pack_capture, unpack_capture
-
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
         if size < HEADER.size:
@@ -214,19 +213,14 @@ def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[in
 
 
 def iter_control(path: Path) -> Iterator[tuple[int, int, bytes]]:
-    """``(log_time_ns, arbitration_id, data)`` of every control-plane frame of capture ``path``."""
+    """``(log_time_ns, arbitration_id, data)`` of every control-plane frame of capture ``path``
+    (records in the /can/capture payload format; a cut-off last record is dropped)."""
     try:
         data = control_path(path).read_bytes()
     except FileNotFoundError:
         return
-    i, n = 0, len(data)
-    while i + _FRAME.size <= n:
-        t, fid, dlc = _FRAME.unpack_from(data, i)
-        i += _FRAME.size
-        if i + dlc > n:
-            break
-        yield t, fid, data[i:i + dlc]
-        i += dlc
+    for f in unpack_capture(data):
+        yield f.log_time_ns, f.arbitration_id, f.data
 
 
 def _wall_minus_mono_ns() -> int:

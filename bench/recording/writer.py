@@ -34,7 +34,8 @@ RAW_TOPIC = "/can/raw"
 CAPTURE_TOPIC = "/can/capture"
 CAPTURE_ENCODING = "sea_bench.capture.v1"  # frames: <q log_time_ns, H id, B dlc, dlc bytes> repeated
 CAPTURE_BATCH = 512
-_CAPTURE_HEAD = struct.Struct("<qHB")
+#: the header of one frame in a /can/capture payload (log time ns, id, dlc), followed by its bytes
+CAPTURE_HEAD = struct.Struct("<qHB")
 EVENTS_TOPIC = "/bench/events"
 METRICS_TOPIC = "/metrics"
 DECODED_PREFIX = "/can/"
@@ -59,15 +60,15 @@ _METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "additionalPropertie
 
 def pack_capture(batch: list[RawFrame]) -> bytes:
     """Frames as one /can/capture payload."""
-    head = _CAPTURE_HEAD.pack
+    head = CAPTURE_HEAD.pack
     return b"".join(head(f.log_time_ns, f.arbitration_id, len(f.data)) + f.data for f in batch)
 
 
 def unpack_capture(blob: bytes) -> list[RawFrame]:
     """The frames of one /can/capture payload (a truncated tail is dropped)."""
-    out, i, n, size = [], 0, len(blob), _CAPTURE_HEAD.size
+    out, i, n, size = [], 0, len(blob), CAPTURE_HEAD.size
     while i + size <= n:
-        t, fid, dlc = _CAPTURE_HEAD.unpack_from(blob, i)
+        t, fid, dlc = CAPTURE_HEAD.unpack_from(blob, i)
         i += size
         if i + dlc > n:
             break

@@ -30,6 +30,7 @@ from bench.errors import ProtocolError, RecordingError, RunError
 from bench.profiles import Profile
 from bench.protocol import frames
 from bench.recording.rigcapture import iter_blocks, iter_control, read_status
+from bench.recording.writer import CAPTURE_HEAD
 
 #: how often the bench looks at the rig while the run goes (its only wake-ups)
 POLL_S = 0.01
@@ -155,7 +156,7 @@ def import_capture(s: Any, capture: Path, t_run: list[int]) -> int:
             writer.capture_block(first, last, n, payload)
             n_total, last_ns = n_total + n, last
             if t_run[0] <= first < (t_run[1] or first + 1):
-                dlc = round((len(payload) - 11 * n) / n)  # 11 header bytes a frame: every loop frame has 8
+                dlc = round((len(payload) - CAPTURE_HEAD.size * n) / n)  # every loop frame has 8
                 writer.traffic[dlc] = writer.traffic.get(dlc, 0) + n
     except (OSError, ValueError, RecordingError) as exc:  # what came before the bad block is kept
         writer.event(time.time_ns(), "capture_unreadable", path=str(capture), reason=str(exc), frames_kept=n_total)

@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -86,38 +86,41 @@ def _alive(pid: int) -> bool:
 
 
 def _first_setpoint_ns(path: Path, setpoint_id: int) -> int | None:
-    """Log time of the first TorqueSetpoint frame already on disk in the capture (None: none yet)."""
+    """Log time of the first TorqueSetpoint frame already on disk (None: none yet): in the recording's
+    /can/capture, else in the rig's capture of a realtime run the plant records."""
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 
-    from bench.recording.writer import CAPTURE_TOPIC, unpack_capture
+    from bench.recording.rigcapture import iter_blocks, rig_capture_path
+    from bench.recording.writer import CAPTURE_TOPIC
 
-    cap = None
-    try:
+    def recording_payloads():
+        cap = None
         with path.open("rb") as fh:
             for rec in StreamReader(fh, validate_crcs=False).records:
                 if isinstance(rec, Channel) and rec.topic == CAPTURE_TOPIC:
                     cap = rec.id
                 elif isinstance(rec, Message) and rec.channel_id == cap:
-                    for f in unpack_capture(rec.data):
-                        if f.arbitration_id == setpoint_id:
-                            return f.log_time_ns
-    except Exception:  # noqa: BLE001 - a file being written: read what is there
-        pass
-    return _first_setpoint_in_rig_capture(path, setpoint_id)
+                    yield rec.data
+
+    for payloads in (recording_payloads, lambda: (p for *_head, p in iter_blocks(rig_capture_path(path)))):
+        t = _first_with_id(payloads, setpoint_id)
+        if t is not None:
+            return t
+    return None
 
 
-def _first_setpoint_in_rig_capture(path: Path, setpoint_id: int) -> int | None:
-    """The same in the rig's capture beside the recording (a realtime run the plant records)."""
-    from bench.recording.rigcapture import iter_blocks, rig_capture_path
+def _first_with_id(payloads: Callable[[], Iterable[bytes]], arbitration_id: int) -> int | None:
+    """Log time of the first frame with ``arbitration_id`` in a stream of /can/capture payloads; a file
+    still being written (or not there yet) gives what was readable."""
     from bench.recording.writer import unpack_capture
 
     try:
-        for _n, _first, _last, payload in iter_blocks(rig_capture_path(path)):
-            for f in unpack_capture(payload):
-                if f.arbitration_id == setpoint_id:
+        for blob in payloads():
+            for f in unpack_capture(blob):
+                if f.arbitration_id == arbitration_id:
                     return f.log_time_ns
-    except Exception:  # noqa: BLE001 - not there (yet), or being written
+    except Exception:  # noqa: BLE001 - a file being written, or not there yet: read what is there
         return None
     return None
 
