@@ -31,7 +31,7 @@ from bench.procutil import Stall, StallMeter, TickRanges
 from bench.transport import Bus
 from plant_emulator.core import PlantCore
 from plant_emulator.errors import PlantError
-from plant_emulator.rigside import FLAG_DONE, FLAG_STARTED
+from bench.recording.rigcapture import FLAG_DONE, FLAG_STARTED
 
 log = logging.getLogger("plant_emulator")
 
@@ -285,8 +285,9 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     for n in range(n_ticks):
         if n % setpoint_period_ticks == 0:
             k = n // setpoint_period_ticks
-            if sequencer is not None and k > 0:
-                _send_all(bus, [sequencer.due(n)])  # this plant's own: in order before the encoder frame
+            own = sequencer.due(n) if sequencer is not None and k > 0 else None  # None: no session seen
+            if own is not None:
+                bus.send(*own)  # this plant's own: in order before the encoder frame
             elif gate_setpoints and not wait(lambda: setpoints_seen > k, f"setpoint {k}"):
                 break
             if sequencer is not None and k == 0:

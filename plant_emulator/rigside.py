@@ -17,7 +17,7 @@ from typing import Any
 
 from bench.profiles import Profile
 from bench.protocol import Codec, frames
-from bench.recording.rigcapture import FLAG_DONE, FLAG_STARTED, RigCaptureWriter
+from bench.recording.rigcapture import RigCaptureWriter
 from bench.recording.writer import CAPTURE_ONLY_MESSAGES
 from bench.session import BenchFrames
 
@@ -79,7 +79,6 @@ class SetpointSequencer:
         self._grant_id = codec.frame_id("SessionGrant", driver_node_id)
         self._node = driver_node_id
         self.session: int | None = None
-        self.sent = 0
 
     def on_frame(self, arbitration_id: int, data: bytes) -> None:
         """Follow the bench's session (its SessionGrant)."""
@@ -99,8 +98,7 @@ class SetpointSequencer:
         if self.session is None or rel_tick <= 0 or rel_tick % self.m:
             return None
         k = min(rel_tick // self.m, self.n_setpoints - 1)
-        self.sent += 1
         return self.frames.setpoint(k)
 
 
-__all__ = ["FLAG_DONE", "FLAG_STARTED", "CaptureTap", "SetpointSequencer", "loop_frame_ids"]
+__all__ = ["CaptureTap", "SetpointSequencer", "loop_frame_ids"]
