@@ -22,6 +22,23 @@ from bench.transport import Bus
 #: a child without a heartbeat this long while streaming is frozen (heartbeats every 20 ms; this
 #: host stalls processes up to ~20 ms)
 HEARTBEAT_SILENCE_S = 0.5  # at least; 2.5x the profile's longest watchdog when that is longer
+#: how long the driver may take to report ENABLED after the ENABLE frame
+ENABLE_WAIT_S = 1.0
+
+
+def check_enabled(state: str | None, fault_code: str, enabled: bool, waited_s: float) -> bool:
+    """The driver's state while the stream runs (``state`` None: not heard yet): True once it was
+    ENABLED; RunError when it faulted (before or after enabling) or has not enabled within
+    :data:`ENABLE_WAIT_S` of the ENABLE frame."""
+    if state == "FAULT":
+        if enabled:
+            raise RunError(f"driver faulted during the run: {fault_code}")
+        raise RunError(f"driver did not enable (state FAULT, fault {fault_code})")
+    if state == "ENABLED":
+        return True
+    if not enabled and waited_s > ENABLE_WAIT_S:
+        raise RunError(f"driver did not enable (state {state}, fault {fault_code})")
+    return enabled
 
 
 class BenchNode:

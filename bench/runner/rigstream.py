@@ -31,13 +31,12 @@ from bench.profiles import Profile
 from bench.protocol import frames
 from bench.recording.rigcapture import iter_blocks, iter_control, read_status
 from bench.recording.writer import CAPTURE_HEAD
+from bench.runner.node import ENABLE_WAIT_S, check_enabled
 
 #: how often the bench looks at the rig while the run goes (its only wake-ups)
 POLL_S = 0.01
 #: the bench sleeps this long between configuring the driver and sending setpoint 0
 SETTLE_S = 0.05
-#: how long the driver may take to report ENABLED after the ENABLE frame
-ENABLE_WAIT_S = 1.0
 
 
 def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
@@ -101,16 +100,9 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
             continue
         hb = _driver_heartbeat(s, st)
         state = hb.state if hb is not None and st.driver_hb_mono_s >= t0 else None
-        if state == "FAULT":
-            if s.driver_fault is None:
-                s.driver_fault = (st.driver_hb_mono_s, hb.fault_code)
-            if enabled:
-                raise RunError(f"driver faulted during the run: {hb.fault_code}")
-            raise RunError(f"driver did not enable (state FAULT, fault {hb.fault_code})")
-        if state == "ENABLED":
-            enabled = True
-        elif not enabled and now - t0 > ENABLE_WAIT_S:
-            raise RunError(f"driver did not enable (state {state}, fault {hb.fault_code if hb else '?'})")
+        if state == "FAULT" and s.driver_fault is None:
+            s.driver_fault = (st.driver_hb_mono_s, hb.fault_code)
+        enabled = check_enabled(state, hb.fault_code if hb else "?", enabled, now - t0)
         _check_silence(s, st, now)
         if progress is not None:
             progress(min(1.0, st.tick / n_ticks))

@@ -51,7 +51,7 @@ from bench.recording.rigcapture import control_path, rig_capture_path
 from bench.report.judge import TIMING_EVENT, Report, judge_recording
 from bench.procutil import NoGC, SigintLatch, Stall
 from bench.runner import rigstream, rigtime
-from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap
+from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap, check_enabled
 from bench.runner.children import Children, make_workdir
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
@@ -423,14 +423,9 @@ def _stream_realtime(s: BenchNode, bf: BenchFrames, profile: Profile, progress) 
         # to the plant and the driver, whose loop is the one that must be on time.
         time.sleep(due - now)
         s.drain()
-        if not enabled_seen:
-            state = _driver_state(s)
-            enabled_seen = state == "ENABLED"
-            if state == "FAULT" or (not enabled_seen and time.monotonic() - t0 > 1.0):
-                hb = s.heartbeats.get(s.node_id)
-                raise RunError(f"driver did not enable (state {state}, fault {hb.fault_code if hb else '?'})")
-        elif _driver_state(s) == "FAULT":
-            raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
+        hb = s.heartbeats.get(s.node_id)
+        enabled_seen = check_enabled(_driver_state(s), hb.fault_code if hb else "?", enabled_seen,
+                                     time.monotonic() - t0)
     # The plant's clock may have slipped behind the wall clock (host stalls): hold the last setpoint
     # until the plant has run the whole profile (at most half the duration longer).
     end = t0 + n_sp * period
