@@ -134,7 +134,7 @@ class RunOutcome:
 
 def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
                 fault_files: dict[str, tuple[Path, Path]] | None = None,
-                driver_stats_path: Path | None = None, rig_sequences: bool = False) -> tuple[list[str], list[str]]:
+                driver_stats_path: Path | None = None) -> tuple[list[str], list[str]]:
     bus_args = opts.bus.cli_args()
     plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
              "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
@@ -148,10 +148,10 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
         if fault_files and node in fault_files:
             ff, log = fault_files[node]
             args += ["--faults", str(ff), "--fault-log", str(log)]
-    # Lockstep: the plant and the driver wait on each other; when the bench is in the loop too (it sends
-    # the setpoints) a polling pair would take its CPU; when the plant sends them (rig_sequences) polling
-    # removes two wake-ups a tick (measured: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host)
-    spins = opts.mode == "realtime" or (rig_sequences and (os.cpu_count() or 1) >= 2)
+    # Lockstep does not poll: polling would remove two wake-ups a tick (measured with the plant sending the
+    # setpoints: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host), but the polling pair then starves
+    # every other listener on such a host (python-can's logger dropped frames of the run: tests/test_can_mcap.py)
+    spins = opts.mode == "realtime"
     if spins and opts.spin in ("plant", "both"):
         plant.append("--spin")
     if spins and opts.spin in ("driver", "both"):
@@ -211,7 +211,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
         if not opts.attach:
             fault_files = faultwire.fault_files(profile, workdir, codec)
             plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
-                                                  driver_stats_path, rig_seq)
+                                                  driver_stats_path)
             if rig_seq:
                 plant_args += ["--sequence-tag", str(tag)]
             if by_rig:
