@@ -104,140 +104,164 @@ def run_realtime(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     :class:`~plant_emulator.rigside.SetpointSequencer`): the profile's setpoints 1, 2, ... are sent from
     here, setpoint k just before the encoder frame of emulated tick k*m.
     """
-    stats = PlantLoopStats("realtime")
-    hb_id = plant.codec.frame_id("Heartbeat", plant.cfg.driver_node_id)
-    n_profile = sequencer.n_ticks if sequencer is not None else None
-    dt = plant.cfg.dt_s
-    cmd_id = plant.command_frame_id
-    sp_id = plant.codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
-    sent_at: dict[int, float] = {}
-    answered = True
-    measuring = False  # the figures cover the run proper: from the first setpoint on the bus
-    t_measure = 0.0
-    meter = StallMeter(dt, "plant-emulator", clock)
-    t0 = clock()
-    n = 0
+    loop = _RealtimeLoop(bus, plant, clock, capture, sequencer)
+    loop.run(should_stop, max_ticks, spin)
+    stats = loop.stats
+    stats.elapsed_s = clock() - loop.t0 - loop.t_measure if loop.measuring else 0.0
+    stats.stalls = loop.meter.stalls
+    return _plant_counters(stats, plant)
 
-    t_emu0: float | None = None  # loop time at which emulated time 0 began (the first setpoint)
 
-    def emu(t_loop: float) -> float:
-        """Emulated time of a loop instant: 0 (the rig held at its initial state) until the run starts."""
-        return 0.0 if t_emu0 is None else t_loop - t_emu0
+class _RealtimeLoop:
+    """One realtime run: the state its loop (:meth:`run`) shares with the frames it takes (:meth:`take`).
 
-    def take(fr: Any, now: float) -> None:
-        """One received frame: a command is applied at its receive instant (clamped to [t_s, now])."""
-        nonlocal measuring, t_measure, answered, t_emu0
-        if fr.arbitration_id != cmd_id:
-            if capture is not None and fr.arbitration_id == hb_id:
-                capture.driver_hb, capture.driver_hb_ns = bytes(fr.data), int(fr.received_mono_s * 1e9)
-            if sequencer is not None:
-                sequencer.on_frame(fr.arbitration_id, fr.data)
-            if not measuring and fr.arbitration_id == sp_id:
-                # The run starts: emulated time 0 is the next tick (the judge's t = 0: the first
-                # encoder frame after the first setpoint). Until now the rig was held at its initial
-                # state, as in lockstep and offline runs (else a preloaded spring relaxes under the
-                # disabled driver's zero torque during the setup, and pushes come at the wrong time).
-                measuring, t_measure = True, now
-                stats.first_measured_tick = n
-                t_emu0 = n * dt
-                if sequencer is not None:
-                    sequencer.started()
+    Loop time is ``clock() - t0``; tick n is due at loop time n*dt. Emulated time is 0 (the rig held at
+    its initial state) until the run starts (the first setpoint), then loop time minus ``t_emu0``.
+    """
+
+    __slots__ = ("bus", "plant", "clock", "capture", "sequencer", "stats", "hb_id", "n_profile", "dt", "cmd_id",
+                 "sp_id", "sent_at", "answered", "measuring", "t_measure", "meter", "t0", "n", "t_emu0")
+
+    def __init__(self, bus: Bus, plant: PlantCore, clock: Callable[[], float], capture: Any,
+                 sequencer: Any) -> None:
+        """Set up: the frame ids the loop looks for, its figures, its stall meter, loop time 0."""
+        self.bus, self.plant, self.clock, self.capture, self.sequencer = bus, plant, clock, capture, sequencer
+        self.stats = PlantLoopStats("realtime")
+        self.hb_id = plant.codec.frame_id("Heartbeat", plant.cfg.driver_node_id)
+        self.n_profile = sequencer.n_ticks if sequencer is not None else None
+        self.dt = plant.cfg.dt_s
+        self.cmd_id = plant.command_frame_id
+        self.sp_id = plant.codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
+        self.sent_at: dict[int, float] = {}  # loop time each encoder frame went out, by its 16-bit seq
+        self.answered = True  # the command answering the last tick emitted has arrived in time
+        self.measuring = False  # the figures cover the run proper: from the first setpoint on the bus
+        self.t_measure = 0.0
+        self.meter = StallMeter(self.dt, "plant-emulator", clock)
+        self.t0 = clock()
+        self.n = 0  # the next tick to emit
+        self.t_emu0: float | None = None  # loop time at which emulated time 0 began (the first setpoint)
+
+    def run(self, should_stop: Callable[[], bool], max_ticks: int | None, spin: bool) -> None:
+        """The loop: a due tick takes what arrived before it began, then emits; between ticks it waits.
+        Timing-critical: attributes read into locals once; ``n``, ``t0`` kept in step for :meth:`take`."""
+        bus, plant, clock, take, meter = self.bus, self.plant, self.clock, self.take, self.meter
+        stats, sent_at, capture, sequencer = self.stats, self.sent_at, self.capture, self.sequencer
+        dt, cmd_id, n_profile, t0, n = self.dt, self.cmd_id, self.n_profile, self.t0, self.n
+        while not should_stop() and (max_ticks is None or n < max_ticks):
+            now = clock() - t0
+            t_tick = n * dt
+            if now >= t_tick:
+                late = 0
+                if now >= t_tick + dt:  # more than a period late: the host stalled this process
+                    slip = self._slip(now, t_tick)
+                    t0, now, late = self.t0, now - slip, 1
+                later = []  # what arrived before t_tick is the previous tick's: taken first; commands after it wait
+                while (fr := bus.recv(0.0)) is not None:
+                    if fr.arbitration_id == cmd_id and t_tick < fr.received_mono_s - t0 < t_tick + 1.0:
+                        later.append(fr)
+                    else:
+                        take(fr, now)
+                measuring = self.measuring
+                if not self.answered and n:
+                    late += 1
+                    if measuring:
+                        stats.missed_ticks.add(n - 1)
+                t_emu0 = self.t_emu0
+                plant.integrate_to(0.0 if t_emu0 is None else t_tick - t_emu0)
+                plant.tick = n
+                rel = n - stats.first_measured_tick if measuring else -1
+                if sequencer is not None and (sp := sequencer.due(rel)) is not None:
+                    bus.send(*sp)  # before the encoder frame: the driver has setpoint k for tick k*m
+                out = plant.emit()
+                sent_at[n & 0xFFFF] = clock() - t0
+                _send_all(bus, out)
+                _send_all(bus, plant.heartbeat(now))
+                self.answered = False
                 if capture is not None:
-                    capture.flags |= FLAG_STARTED
+                    capture.loop_ns, capture.tick = int((t0 + now) * 1e9), max(rel, 0)
+                    if n_profile is not None and rel >= n_profile and not capture.flags & FLAG_DONE:
+                        capture.flags |= FLAG_DONE
+                        capture.done_ns = capture.loop_ns  # the end of the judged window
+                    capture.commit()
+                n += 1
+                self.n = n
+                if measuring:
+                    stats.ticks += 1
+                    stats.late_cycles += late
+                for fr in later:
+                    take(fr, clock() - t0)
+                # no `continue`: even when every tick is late (a slow host), take what arrived meanwhile
+                now, t_tick = clock() - t0, n * dt
+            timeout = 0.0 if spin else max(0.0, t_tick - now)
+            meter.before_wait(timeout)
+            fr = bus.recv(timeout)
+            meter.after_wait(fr.received_mono_s if fr is not None else None)
+            if fr is not None:
+                take(fr, clock() - t0)
+            if len(sent_at) > 64:
+                for k in list(sent_at)[:-16]:
+                    del sent_at[k]
+
+    def _slip(self, now: float, t_tick: float) -> float:
+        """Stall accounting for a tick that starts more than a period late; returns the slip (s).
+
+        The host stalled this process (seen here: a pinned, spinning loop on an otherwise idle 2-vCPU VM
+        loses 1-8 ms several times a second). The emulation clock slips instead of jumping the physics
+        ahead with a stale command: the driver saw no encoder frame during the stall either."""
+        slip = now - t_tick
+        self.t0 += slip
+        if self.measuring:
+            self.stats.overruns += 1
+            self.stats.slip_s += slip
+        return slip
+
+    def take(self, fr: Any, now: float) -> None:
+        """One received frame: a command is applied at its receive instant (clamped to [t_s, now])."""
+        fid = fr.arbitration_id
+        if fid != self.cmd_id:
+            if self.capture is not None and fid == self.hb_id:
+                self.capture.driver_hb, self.capture.driver_hb_ns = bytes(fr.data), int(fr.received_mono_s * 1e9)
+            if self.sequencer is not None:
+                self.sequencer.on_frame(fid, fr.data)
+            if not self.measuring and fid == self.sp_id:
+                self._start(now)
             return
-        t_loop = fr.received_mono_s - t0
+        plant, t_emu0 = self.plant, self.t_emu0
+        t_loop = fr.received_mono_s - self.t0
         if not -1.0 < t_loop - now < 1.0:  # a timestamp not on this loop's clock: use the read time
             t_loop = now
-        t_rx = emu(t_loop)
-        hi = emu(now)
+        t_rx = 0.0 if t_emu0 is None else t_loop - t_emu0  # emulated time of arrival
+        hi = 0.0 if t_emu0 is None else now - t_emu0
         if not plant.t_s <= t_rx <= hi:
             t_rx = plant.t_s if t_rx < plant.t_s else hi
         plant.integrate_to(t_rx)
         before = plant.commands_applied
-        plant.on_frame(fr.arbitration_id, fr.data, t_rx, t_rx - (now - t_loop) if t_loop < now else t_rx)
+        plant.on_frame(fid, fr.data, t_rx, t_rx - (now - t_loop) if t_loop < now else t_rx)
         if plant.commands_applied != before:
             seq = plant.last_command_seq
-            t_sent = sent_at.pop(seq, None)
-            if measuring:
-                stats.commands_applied += 1
+            t_sent = self.sent_at.pop(seq, None)
+            if self.measuring:
+                self.stats.commands_applied += 1
                 if t_sent is not None:
-                    stats.latencies_s.append(max(0.0, min(t_loop, now)) - t_sent)
+                    self.stats.latencies_s.append(max(0.0, min(t_loop, now)) - t_sent)
             # on time: it reached the plant before the next tick began (however late it was read)
-            if t_sent is not None and seq == (n - 1) & 0xFFFF and t_loop <= n * dt:
-                answered = True
+            n = self.n
+            if t_sent is not None and seq == (n - 1) & 0xFFFF and t_loop <= n * self.dt:
+                self.answered = True
 
-    while not should_stop() and (max_ticks is None or n < max_ticks):
-        now = clock() - t0
-        t_tick = n * dt
-        if now >= t_tick:
-            late = 0
-            if now >= t_tick + dt:
-                # More than a period late: the host stalled this process (seen here: a pinned, spinning
-                # loop on an otherwise idle 2-vCPU VM loses 1-8 ms several times a second). Let the
-                # emulation clock slip instead of jumping the physics ahead with a stale command:
-                # the driver saw no encoder frame during the stall either. Counted and reported.
-                slip = now - t_tick
-                t0 += slip
-                now -= slip
-                late = 1
-                if measuring:
-                    stats.overruns += 1
-                    stats.slip_s += slip
-            # What arrived before this tick began belongs to the previous one: take it first, each
-            # command at its receive instant (a frame that came after t_tick waits for the emission).
-            later = []
-            while (fr := bus.recv(0.0)) is not None:
-                if fr.arbitration_id == cmd_id and t_tick < fr.received_mono_s - t0 < t_tick + 1.0:
-                    later.append(fr)
-                else:
-                    take(fr, now)
-            if not answered and n:
-                late += 1
-                if measuring:
-                    stats.missed_ticks.add(n - 1)
-            plant.integrate_to(emu(t_tick))
-            plant.tick = n
-            rel = n - stats.first_measured_tick if measuring else -1
-            if sequencer is not None and (sp := sequencer.due(rel)) is not None:
-                bus.send(*sp)  # before the encoder frame: the driver has setpoint k for tick k*m
-            out = plant.emit()
-            sent_at[n & 0xFFFF] = clock() - t0
-            _send_all(bus, out)
-            _send_all(bus, plant.heartbeat(now))
-            answered = False
-            if capture is not None:
-                capture.loop_ns, capture.tick = int((t0 + now) * 1e9), max(rel, 0)
-                if n_profile is not None and rel >= n_profile and not capture.flags & FLAG_DONE:
-                    capture.flags |= FLAG_DONE
-                    capture.done_ns = capture.loop_ns  # the end of the judged window
-                capture.commit()
-            n += 1
-            if measuring:
-                stats.ticks += 1
-                stats.late_cycles += late
-            for fr in later:
-                take(fr, clock() - t0)
-            # no `continue`: even when every tick is late (a slow host), take what arrived meanwhile
-            now, t_tick = clock() - t0, n * dt
-        timeout = 0.0 if spin else max(0.0, t_tick - now)
-        meter.before_wait(timeout)
-        fr = bus.recv(timeout)
-        meter.after_wait(fr.received_mono_s if fr is not None else None)
-        if fr is not None:
-            take(fr, clock() - t0)
-        if len(sent_at) > 64:
-            for k in list(sent_at)[:-16]:
-                del sent_at[k]
-    stats.elapsed_s = clock() - t0 - t_measure if measuring else 0.0
-    stats.command_timeouts = plant.command_timeouts
-    stats.rejected_frames = plant.rejected_frames
-    stats.torque_limit_violations = plant.torque_limit_violations
-    stats.invalid_commands = plant.invalid_commands
-    stats.tau_applied_max_nm = plant.tau_applied_max_nm
-    stats.stale_commands = plant.stale_commands
-    stats.bad_frames = plant.rejected_frames - plant.stale_commands
-    stats.stalls = meter.stalls
-    return stats
+    def _start(self, now: float) -> None:
+        """The run starts (the first setpoint was heard): emulated time 0 is the next tick.
+
+        The judge's t = 0 is the first encoder frame after the first setpoint. Until now the rig was held
+        at its initial state, as in lockstep and offline runs (else a preloaded spring relaxes under the
+        disabled driver's zero torque during the setup, and pushes come at the wrong time)."""
+        self.measuring, self.t_measure = True, now
+        self.stats.first_measured_tick = self.n
+        self.t_emu0 = self.n * self.dt
+        if self.sequencer is not None:
+            self.sequencer.started()
+        if self.capture is not None:
+            self.capture.flags |= FLAG_STARTED
 
 
 def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *, n_ticks: int,
@@ -249,58 +273,77 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
     ``sequencer`` (:class:`~plant_emulator.rigside.SetpointSequencer`): the plant sends setpoints 1, 2,
     ... itself, setpoint k just before the encoder frame of tick k*m (the bench sends setpoint 0, which
     still gates tick 0): the bench is no longer a third process in every m-th round trip."""
-    stats = PlantLoopStats("lockstep")
-    codec = plant.codec
-    cmd_id = plant.command_frame_id
-    sp_id = codec.frame_id("TorqueSetpoint", plant.cfg.driver_node_id)
-    grant_id = codec.frame_id("SessionGrant", plant.cfg.driver_node_id)
-    node = plant.cfg.driver_node_id
-    observer = SessionObserver(codec)  # counts the setpoints the driver takes (its session's stream)
-    setpoints_seen = 0
-    t0 = clock()
-
-    def wait(done: Callable[[], bool], what: str) -> bool:
-        nonlocal setpoints_seen
-        t_last = clock()
-        while not done():
-            if should_stop():
-                return False
-            fr = bus.recv(0.0 if spin else 0.05)
-            if fr is None:
-                if clock() - t_last > stall_timeout_s:
-                    raise PlantError(f"lockstep tick {plant.tick}: no {what} for {stall_timeout_s:g} s")
-                continue
-            t_last = clock()
-            if fr.arbitration_id == sp_id and observer.valid("TorqueSetpoint", node, fr.data):
-                setpoints_seen += 1
-            elif fr.arbitration_id == grant_id:
-                observer.valid("SessionGrant", node, fr.data)
-                if sequencer is not None:
-                    sequencer.on_frame(fr.arbitration_id, fr.data)
-            elif fr.arbitration_id == cmd_id:
-                plant.on_frame(fr.arbitration_id, fr.data, plant.t_s)
-            _send_all(bus, plant.heartbeat(clock() - t0))
-        return True
-
+    loop = _LockstepLoop(bus, plant, should_stop, stall_timeout_s, clock, spin, sequencer)
+    m = setpoint_period_ticks
+    stats = loop.stats
     for n in range(n_ticks):
-        if n % setpoint_period_ticks == 0:
-            k = n // setpoint_period_ticks
+        if n % m == 0:
+            k = n // m
             own = sequencer.due(n) if sequencer is not None and k > 0 else None  # None: no session seen
             if own is not None:
                 bus.send(*own)  # this plant's own: in order before the encoder frame
-            elif gate_setpoints and not wait(lambda: setpoints_seen > k, f"setpoint {k}"):
+            elif gate_setpoints and not loop.wait(lambda: loop.setpoints_seen > k, f"setpoint {k}"):
                 break
             if sequencer is not None and k == 0:
                 sequencer.started()
         plant.last_command_seq = None
         _send_all(bus, plant.emit())
         seq = n & 0xFFFF
-        if not wait(lambda: plant.last_command_seq == seq, f"motor command for tick {n}"):
+        if not loop.wait(lambda: plant.last_command_seq == seq, f"motor command for tick {n}"):
             break
         stats.commands_applied += 1
         plant.advance()
         stats.ticks += 1
-    stats.elapsed_s = clock() - t0
+    stats.elapsed_s = clock() - loop.t0
+    return _plant_counters(stats, plant)
+
+
+class _LockstepLoop:
+    """The handshake of a lockstep run: wait for a frame (a command, a setpoint), answering with heartbeats."""
+
+    def __init__(self, bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], stall_timeout_s: float,
+                 clock: Callable[[], float], spin: bool, sequencer: Any) -> None:
+        """Set up: the frame ids it looks for, the driver session's setpoint count, time 0."""
+        self.bus, self.plant, self.should_stop, self.clock = bus, plant, should_stop, clock
+        self.sequencer = sequencer  # follows the bench's session (its grant)
+        self.stall_timeout_s, self.poll_s = stall_timeout_s, 0.0 if spin else 0.05
+        self.stats = PlantLoopStats("lockstep")
+        self.node = plant.cfg.driver_node_id
+        self.cmd_id = plant.command_frame_id
+        self.sp_id = plant.codec.frame_id("TorqueSetpoint", self.node)
+        self.grant_id = plant.codec.frame_id("SessionGrant", self.node)
+        self.observer = SessionObserver(plant.codec)  # counts the setpoints the driver takes (its session's stream)
+        self.setpoints_seen = 0
+        self.t0 = clock()
+
+    def wait(self, done: Callable[[], bool], what: str) -> bool:
+        """Take frames until ``done()``; False when told to stop; :class:`PlantError` after a stall."""
+        bus, plant, clock, should_stop = self.bus, self.plant, self.clock, self.should_stop
+        observer, node, sequencer = self.observer, self.node, self.sequencer
+        t_last = clock()
+        while not done():
+            if should_stop():
+                return False
+            fr = bus.recv(self.poll_s)
+            if fr is None:
+                if clock() - t_last > self.stall_timeout_s:
+                    raise PlantError(f"lockstep tick {plant.tick}: no {what} for {self.stall_timeout_s:g} s")
+                continue
+            t_last = clock()
+            if fr.arbitration_id == self.sp_id and observer.valid("TorqueSetpoint", node, fr.data):
+                self.setpoints_seen += 1
+            elif fr.arbitration_id == self.grant_id:
+                observer.valid("SessionGrant", node, fr.data)
+                if sequencer is not None:
+                    sequencer.on_frame(fr.arbitration_id, fr.data)
+            elif fr.arbitration_id == self.cmd_id:
+                plant.on_frame(fr.arbitration_id, fr.data, plant.t_s)
+            _send_all(bus, plant.heartbeat(clock() - self.t0))
+        return True
+
+
+def _plant_counters(stats: PlantLoopStats, plant: PlantCore) -> PlantLoopStats:
+    """Finish: the plant's own counters (timeouts, refused frames, torque limits) into the loop's figures."""
     stats.command_timeouts = plant.command_timeouts
     stats.rejected_frames = plant.rejected_frames
     stats.torque_limit_violations = plant.torque_limit_violations
