@@ -45,7 +45,7 @@ class BenchFrames:
     request_tag: int = 1
 
     def __post_init__(self) -> None:
-        self.session = 0
+        self.session = 0  # none yet: a granted session is never 0 (see grant_matches)
         self._sp = FrameCounter()
         self._ctl = FrameCounter()
         self._ctl.next()  # Seq 0 is the OPEN_SESSION request's

@@ -78,16 +78,14 @@ class SetpointSequencer:
         self.n_setpoints = int(math.ceil(profile.n_ticks / self.m))
         self._grant_id = codec.frame_id("SessionGrant", driver_node_id)
         self._node = driver_node_id
-        self.session: int | None = None
 
     def on_frame(self, arbitration_id: int, data: bytes) -> None:
-        """Follow the bench's session (its SessionGrant)."""
+        """Follow the bench's session (its SessionGrant): ``frames.session``, 0 until it is granted."""
         if arbitration_id != self._grant_id or not self.codec.check_e2e("SessionGrant", data, self._node):
             return
         grant = frames.parse_session_grant(self.codec, data)
         if self.frames.grant_matches(grant):
             self.frames.start_session(grant.session)
-            self.session = grant.session
 
     def started(self) -> None:
         """The bench's setpoint 0 was seen: the next setpoint the sequencer sends is number 1."""
@@ -95,7 +93,7 @@ class SetpointSequencer:
 
     def due(self, rel_tick: int) -> tuple[int, bytes] | None:
         """The setpoint frame to send before tick ``rel_tick``'s encoder frame, if any."""
-        if self.session is None or rel_tick <= 0 or rel_tick % self.m:
+        if not self.frames.session or rel_tick <= 0 or rel_tick % self.m:
             return None
         k = min(rel_tick // self.m, self.n_setpoints - 1)
         return self.frames.setpoint(k)
