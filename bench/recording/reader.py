@@ -48,41 +48,17 @@ def _summary(reader: Any, p: Path) -> Any:
     return summary
 
 
+#: what a recording's messages give: frames, events, the last metrics record, messages per topic
+_Messages = tuple[list[RawFrame], list[tuple[int, dict[str, Any]]], dict[str, Any] | None, dict[str, int]]
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read a recording written by :class:`bench.recording.writer.RunWriter`.
 
     Raises :class:`RecordingError` naming the file when it is missing, not MCAP, or cut off (then
     ``bench recover`` can rebuild it).
     """
-    p = Path(path)
-    try:
-        with p.open("rb") as stream:
-            reader = make_reader(stream)
-            _summary(reader, p)
-            frames: list[RawFrame] = []
-            events: list[tuple[int, dict[str, Any]]] = []
-            metrics: dict[str, Any] | None = None
-            topics: dict[str, int] = {}
-            captured: list[RawFrame] = []
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                topics[channel.topic] = topics.get(channel.topic, 0) + 1
-                if channel.topic == RAW_TOPIC:
-                    frames.append(_raw_frame(message))
-                elif channel.topic == CAPTURE_TOPIC:
-                    captured.extend(unpack_capture(message.data))
-                elif channel.topic == EVENTS_TOPIC:
-                    events.append((message.log_time, json.loads(message.data)))
-                elif channel.topic == METRICS_TOPIC:
-                    metrics = json.loads(message.data)
-            if captured:  # a capture-mode (realtime) run: every frame, in arrival order
-                frames = captured
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-    except FileNotFoundError as exc:
-        raise RecordingError(f"{p}: no such recording") from exc
-    except (McapError, ValueError, KeyError, OSError, EOFError, struct.error) as exc:
-        raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
-    return Recording(p, frames, events, metadata, attachments, metrics, topics)
+    return _read(path, streamed=False)
 
 
 class StreamedFrames:
@@ -103,26 +79,56 @@ class StreamedFrames:
 
 def stream_recording(path: str | Path) -> Recording:
     """Like :func:`read_recording`, but ``frames`` is a :class:`StreamedFrames` read on iteration."""
+    return _read(path, streamed=True)
+
+
+def _read(path: str | Path, *, streamed: bool) -> Recording:
+    """Both readers: the file's summary, its messages (``streamed``: the frames are left in the file),
+    metadata and attachments; :class:`RecordingError` naming the file if missing, not MCAP or cut off."""
     p = Path(path)
     try:
         with p.open("rb") as stream:
             reader = make_reader(stream)
             summary = _summary(reader, p)
-            counts = summary.statistics.channel_message_counts if summary.statistics else {}
-            topics = {summary.channels[cid].topic: n for cid, n in counts.items() if cid in summary.channels}
-            events: list[tuple[int, dict[str, Any]]] = []
-            metrics: dict[str, Any] | None = None
-            for _schema, channel, message in reader.iter_messages(topics=[EVENTS_TOPIC, METRICS_TOPIC],
-                                                                  log_time_order=False):
-                if channel.topic == EVENTS_TOPIC:
-                    events.append((message.log_time, json.loads(message.data)))
-                else:
-                    metrics = json.loads(message.data)
+            if streamed:
+                frames, events, metrics, topics = _streamed_messages(reader, summary, p)
+            else:
+                frames, events, metrics, topics = _read_messages(reader, None)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
     except FileNotFoundError as exc:
         raise RecordingError(f"{p}: no such recording") from exc
     except (McapError, ValueError, KeyError, OSError, EOFError, struct.error) as exc:
         raise RecordingError(f"{p}: not a readable bench recording: {exc}") from exc
-    topic = CAPTURE_TOPIC if topics.get(CAPTURE_TOPIC) else RAW_TOPIC
-    return Recording(p, StreamedFrames(p, topic), events, metadata, attachments, metrics, topics)  # type: ignore[arg-type]
+    return Recording(p, frames, events, metadata, attachments, metrics, topics)
+
+
+def _read_messages(reader: Any, topics: list[str] | None) -> _Messages:
+    """One pass over the messages of ``topics`` (None: all): the frames (a capture-mode, realtime run's
+    /can/capture blocks when there are any: every frame, in arrival order), events, metrics, counts."""
+    frames: list[RawFrame] = []
+    captured: list[RawFrame] = []
+    events: list[tuple[int, dict[str, Any]]] = []
+    metrics: dict[str, Any] | None = None
+    counts: dict[str, int] = {}
+    for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        if channel.topic == RAW_TOPIC:
+            frames.append(_raw_frame(message))
+        elif channel.topic == CAPTURE_TOPIC:
+            captured.extend(unpack_capture(message.data))
+        elif channel.topic == EVENTS_TOPIC:
+            events.append((message.log_time, json.loads(message.data)))
+        elif channel.topic == METRICS_TOPIC:
+            metrics = json.loads(message.data)
+    return captured or frames, events, metrics, counts
+
+
+def _streamed_messages(reader: Any, summary: Any, p: Path) -> _Messages:
+    """Events and metrics read now, the frames (of /can/capture if the run has any, else /can/raw) on
+    iteration; the counts per topic from the summary's statistics."""
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    topics = {summary.channels[cid].topic: n for cid, n in counts.items() if cid in summary.channels}
+    _frames, events, metrics, _counts = _read_messages(reader, [EVENTS_TOPIC, METRICS_TOPIC])
+    frames = StreamedFrames(p, CAPTURE_TOPIC if topics.get(CAPTURE_TOPIC) else RAW_TOPIC)
+    return frames, events, metrics, topics  # type: ignore[return-value]
