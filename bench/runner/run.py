@@ -40,7 +40,7 @@ from typing import Any
 
 import yaml
 
-from bench.driver.core import MAX_TIMEOUT_S, DriverConfig
+from bench.driver.core import DriverConfig
 from bench.errors import ConfigError, ProtocolError, RunError, TransportError
 from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
@@ -49,10 +49,12 @@ from bench.recording.writer import RunWriter
 from bench.recording.amend import add_metrics
 from bench.recording.rigcapture import control_path, rig_capture_path
 from bench.report.judge import TIMING_EVENT, Report, judge_recording
-from bench.procutil import NoGC, SigintLatch, Stall
+from bench.procutil import NoGC, SigintLatch
 from bench.runner import rigstream, rigtime
-from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap, check_enabled
+from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap
 from bench.runner.children import Children, make_workdir
+from bench.runner.benchstream import stream_lockstep, stream_realtime
+from bench.runner.driverctl import configure, linger, meet_nodes, send_stop, shutdown
 from bench.runner import faultwire
 from bench.runner.faultwire import ProcessFaults, merge_child_logs, wrap_bench_bus
 from bench.runner.timing import traffic_from_counts
@@ -60,11 +62,6 @@ from bench.session import BenchFrames
 from bench.recording.metadata import recording_metadata
 from bench.transport import BusConfig, open_bus
 
-LOCKSTEP_TIMEOUT_S = 10.0  # the bench's own lockstep stall detection
-#: driver watchdogs in lockstep: the longest a driver accepts (wall-clock stalls must not change the run)
-LOCKSTEP_WATCHDOG_S = MAX_TIMEOUT_S
-STOP_RESEND_S = 0.02  # a stop not acknowledged by a heartbeat within this is sent again
-SHUTDOWN_STOPS = 5
 #: after an abort, keep recording this long (the watchdog reactions of the nodes: 20-50 ms timeouts)
 LINGER_S = 0.15
 #: realtime: write the captured frames to the file at least this often (a killed bench loses less)
@@ -132,21 +129,21 @@ class RunOutcome:
         return self.report.verdict if self.report is not None else "ABORTED"
 
 
-def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_path: Path,
-                fault_files: dict[str, tuple[Path, Path]] | None = None,
-                driver_stats_path: Path | None = None) -> tuple[list[str], list[str]]:
+def _child_args(r: _Run) -> tuple[list[str], list[str]]:
+    """The plant emulator's and the motor driver's command lines (after the interpreter or program)."""
+    opts, profile = r.opts, r.profile
     bus_args = opts.bus.cli_args()
-    plant = ["-m", "plant_emulator", str(profile_path), "--mode", opts.mode, *bus_args,
-             "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(stats_path)]
+    plant = ["-m", "plant_emulator", str(r.workdir / "profile.yaml"), "--mode", opts.mode, *bus_args,
+             "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(r.stats_path)]
     driver = [*([] if opts.driver_exe else ["-m", "bench.driver"]), *bus_args, "--node-id", str(opts.driver_node_id),
               "--rate-hz", repr(profile.controller.rate_hz)]
     if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
         driver += ["--first-session", str(DriverConfig().first_session)]
-    if driver_stats_path is not None and not opts.driver_exe:  # the C driver keeps no stall statistics
-        driver += ["--stats-json", str(driver_stats_path)]
+    if not opts.driver_exe:  # the C driver keeps no stall statistics
+        driver += ["--stats-json", str(r.driver_stats_path)]
     for node, args in (("plant", plant), ("driver", driver)):
-        if fault_files and node in fault_files:
-            ff, log = fault_files[node]
+        if node in r.fault_files:
+            ff, log = r.fault_files[node]
             args += ["--faults", str(ff), "--fault-log", str(log)]
     # Lockstep does not poll: polling would remove two wake-ups a tick (measured with the plant sending the
     # setpoints: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host), but the polling pair then starves
@@ -160,139 +157,198 @@ def _child_args(profile_path: Path, opts: RunOptions, profile: Profile, stats_pa
     if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
         plant += ["--cpu", str(ncpu - 2)]
         driver += ["--cpu", str(ncpu - 1)]
+    if r.rig_seq:
+        plant += ["--sequence-tag", str(r.tag)]
+    if r.by_rig:
+        plant += ["--capture", str(r.capture)]
     return plant, driver
+
+
+@dataclass
+class _Run:
+    """One ``bench run``'s parts: those made before the bus is opened, then the rest as the run goes
+    (None until made); :func:`_tear_down` releases them whatever happened."""
+
+    profile: Profile
+    opts: RunOptions
+    codec: Codec
+    workdir: Path  # the children's profile, stats and fault files (removed when the recording is done)
+    children: Children
+    writer: RunWriter
+    #: lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
+    #: asking one driver for a session at once each know which grant is theirs
+    tag: int
+    rig_seq: bool  # the plant emulator sends setpoints 1, 2, ... (bench/runner/rigstream.py)
+    by_rig: bool  # ... and records (realtime)
+    #: beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
+    capture: Path
+    t_run: list[int] = field(default_factory=lambda: [0, 0])  # wall ns: the stream began, ended
+    bus: Any = None
+    bf: BenchFrames | None = None
+    s: BenchNode | None = None
+    fault_files: dict[str, tuple[Path, Path]] = field(default_factory=dict)
+    pfaults: ProcessFaults | None = None
+    live: Any = None
+    aborted: str | None = None
+
+    @property
+    def stats_path(self) -> Path:
+        """Where the plant emulator writes its loop figures at exit."""
+        return self.workdir / "plant_stats.json"
+
+    @property
+    def driver_stats_path(self) -> Path:
+        """Where the Python motor driver writes its stall figures at exit."""
+        return self.workdir / "driver_stats.json"
 
 
 def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None,
                progress: Callable[[float], None] | None = None) -> RunOutcome:
-    """Run ``profile`` over ``opts.bus`` and judge it. Never leaves a child running."""
-    codec = codec or Codec.load()
+    """Run ``profile`` over ``opts.bus`` and judge it. Never leaves a child running.
+
+    Set up (:func:`_prepare`), open the bench's bus, start the children, configure the driver and stream
+    (:func:`_run_profile`), tear down whatever happened (:func:`_tear_down`), finish and judge (:func:`_finish`).
+    """
+    r = _prepare(profile, opts, codec or Codec.load())
+    try:
+        _open_bench(r)
+        if not opts.attach:
+            _start_children(r)
+        _run_profile(r, progress)
+    except KeyboardInterrupt:
+        r.aborted = "interrupted (Ctrl-C)"
+    except (RunError, TransportError, ProtocolError) as exc:  # the recording is finished all the same
+        r.aborted = str(exc)
+    finally:
+        _tear_down(r)
+    return _finish(r)
+
+
+def _prepare(profile: Profile, opts: RunOptions, codec: Codec) -> _Run:
+    """Refuse what cannot run; the work dir with the children's profile; the recording, opened."""
     if opts.driver_exe and not opts.attach and faultwire.faults_for_node(profile.faults, "driver"):
         raise ConfigError(f"{opts.driver_exe} has no fault injector: this profile's driver-side faults need the "
                           "Python motor-driver", field="--driver-exe")
     meta, attachments = recording_metadata(profile, codec, mode="attached" if opts.attach else opts.mode,
                                            transport=opts.bus.describe())
     workdir = make_workdir()
-    profile_path = workdir / "profile.yaml"
-    profile_path.write_text(yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
-    stats_path = workdir / "plant_stats.json"
-    driver_stats_path = workdir / "driver_stats.json"
+    (workdir / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
     children = Children(workdir)
     writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=False,
                        capture=True)
-    aborted: str | None = None
-    t_run = [0, 0]
-    bus = None
-    bf: BenchFrames | None = None
-    s: BenchNode | None = None
-    fault_files: dict[str, tuple[Path, Path]] = {}
-    pfaults: ProcessFaults | None = None
-    live: Any = None
-    # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
-    # asking one driver for a session at once each know which grant is theirs
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
     rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
-    by_rig = rigstream.rig_records(opts.mode, rig_seq)  # the rig also records (realtime)
-    # beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
-    capture = rig_capture_path(Path(opts.output))
-    try:
-        raw_bus = open_bus(opts.bus)
-        tap = WireTap(raw_bus, writer)
-        bus = wrap_bench_bus(tap, profile, codec, writer, opts.driver_node_id)
-        s = BenchNode(bus, writer, codec, children, opts.driver_node_id)
-        s.tap = tap
-        if opts.live is not None:
-            from bench.live import LiveView
+    return _Run(profile, opts, codec, workdir, children, writer, tag, rig_seq,
+                rigstream.rig_records(opts.mode, rig_seq), rig_capture_path(Path(opts.output)))
 
-            live = s.live = LiveView(codec, opts.live, driver_node_id=opts.driver_node_id)
-            writer.event_listeners.append(live.event)
-        if opts.mode == "realtime":
-            s.flush_period_s = FLUSH_PERIOD_S
-        if not opts.attach:
-            fault_files = faultwire.fault_files(profile, workdir, codec)
-            plant_args, driver_args = _child_args(profile_path, opts, profile, stats_path, fault_files,
-                                                  driver_stats_path)
-            if rig_seq:
-                plant_args += ["--sequence-tag", str(tag)]
-            if by_rig:
-                plant_args += ["--capture", str(capture)]
-            children.start("motor-driver", driver_args, program=str(opts.driver_exe) if opts.driver_exe else None)
-            if opts.driver_exe:
-                writer.event(time.time_ns(), "driver_child", program=str(opts.driver_exe))
-            children.start("plant-emulator", plant_args)
-            pf = process_faults(profile.faults)
-            if pf:
-                pfaults = s.process_faults = ProcessFaults(pf, children, writer)
-        _startup(s, opts, codec)
-        bf = BenchFrames(codec, profile, opts.driver_node_id, request_tag=tag)
-        _configure(s, bf, opts)
-        progress = _with_hook(progress, opts.hook, children)
-        t_run[0] = time.time_ns()
-        writer.count_traffic = True
-        s.watch_silence = not opts.attach
-        t = profile.timeouts
-        s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
-        with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
-            if opts.mode == "lockstep":
-                _stream_lockstep(s, bf, profile, opts, progress, rig_seq)
-            elif by_rig:
-                rigstream.stream_by_rig(s, bf, profile, capture, progress)
-            else:
-                _stream_realtime(s, bf, profile, progress)
-        t_run[1] = time.time_ns()
-        writer.count_traffic = False
+
+def _open_bench(r: _Run) -> None:
+    """The bench's bus (recorded by a WireTap, under the bench's own fault injector) and its node."""
+    opts = r.opts
+    tap = WireTap(open_bus(opts.bus), r.writer)
+    r.bus = wrap_bench_bus(tap, r.profile, r.codec, r.writer, opts.driver_node_id)
+    s = r.s = BenchNode(r.bus, r.writer, r.codec, r.children, opts.driver_node_id)
+    s.tap = tap
+    if opts.live is not None:
+        from bench.live import LiveView
+
+        r.live = s.live = LiveView(r.codec, opts.live, driver_node_id=opts.driver_node_id)
+        r.writer.event_listeners.append(r.live.event)
+    if opts.mode == "realtime":
+        s.flush_period_s = FLUSH_PERIOD_S
+
+
+def _start_children(r: _Run) -> None:
+    """Start the motor driver and the plant emulator (with their fault files); arm the process faults."""
+    r.fault_files = faultwire.fault_files(r.profile, r.workdir, r.codec)
+    plant_args, driver_args = _child_args(r)
+    exe = r.opts.driver_exe
+    r.children.start("motor-driver", driver_args, program=str(exe) if exe else None)
+    if exe:
+        r.writer.event(time.time_ns(), "driver_child", program=str(exe))
+    r.children.start("plant-emulator", plant_args)
+    pf = process_faults(r.profile.faults)
+    if pf:
+        r.pfaults = r.s.process_faults = ProcessFaults(pf, r.children, r.writer)
+
+
+def _run_profile(r: _Run, progress: Callable[[float], None] | None) -> None:
+    """Meet the nodes, configure the driver, stream the profile (watching the nodes), disable the driver."""
+    s, opts, profile = r.s, r.opts, r.profile
+    meet_nodes(s, r.codec, attach=opts.attach, timeout_s=opts.startup_timeout_s)
+    bf = r.bf = BenchFrames(r.codec, profile, opts.driver_node_id, request_tag=r.tag)
+    configure(s, bf, lockstep=opts.mode == "lockstep", reply_timeout_s=opts.reply_timeout_s)
+    progress = _with_hook(progress, opts.hook, r.children)
+    r.t_run[0] = time.time_ns()
+    r.writer.count_traffic = True
+    s.watch_silence = not opts.attach
+    t = profile.timeouts
+    s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
+    with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
+        if opts.mode == "lockstep":
+            stream_lockstep(s, bf, profile, opts.reply_timeout_s, progress, r.rig_seq)
+        elif r.by_rig:
+            rigstream.stream_by_rig(s, bf, profile, r.capture, progress)
+        else:
+            stream_realtime(s, bf, profile, progress)
+    r.t_run[1] = time.time_ns()
+    r.writer.count_traffic = False
+    s.watch_silence = False
+    send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
+
+
+def _tear_down(r: _Run) -> None:
+    """Whatever happened: the rig's recording taken over or imported, the driver disabled, the
+    children stopped, the bus and the live view closed."""
+    s = r.s
+    r.t_run[1] = r.t_run[1] or time.time_ns()
+    if s is not None:
         s.watch_silence = False
-        send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
-    except KeyboardInterrupt:
-        aborted = "interrupted (Ctrl-C)"
-    except (RunError, TransportError, ProtocolError) as exc:  # the recording is finished all the same
-        aborted = str(exc)
-    finally:
-        t_run[1] = t_run[1] or time.time_ns()
-        if s is not None:
-            s.watch_silence = False
-            if by_rig and not s.record and rigstream.plant_stopped_recording(capture, s):
-                _resume_recording(s, capture, t_run)  # the rig's recorder is gone: the bench takes over
-        if bus is not None and bf is not None:
-            _shutdown(bus, bf, writer, s)
-        if aborted and s is not None:
-            _linger(s, LINGER_S)
-        if pfaults is not None:
-            pfaults.release_all()
-        children.stop()
-        if bus is not None:
-            bus.close()
-        if live is not None:
-            live.close()
-        if by_rig and s is not None and not s.capture_imported and capture.exists():
-            with SigintLatch() as latch:  # a Ctrl-C now must not leave the recording half written
-                rigstream.import_capture(s, capture, t_run)
-            if latch.fired and not aborted:
-                aborted = "interrupted (Ctrl-C)"
+        if r.by_rig and not s.record and rigstream.plant_stopped_recording(r.capture, s):
+            _resume_recording(s, r.capture, r.t_run)  # the rig's recorder is gone: the bench takes over
+    if r.bus is not None and r.bf is not None:
+        shutdown(r.bus, r.bf, r.writer, s)
+    if r.aborted and s is not None:
+        linger(s, LINGER_S)
+    if r.pfaults is not None:
+        r.pfaults.release_all()
+    r.children.stop()
+    if r.bus is not None:
+        r.bus.close()
+    if r.live is not None:
+        r.live.close()
+    if r.by_rig and s is not None and not s.capture_imported and r.capture.exists():
+        with SigintLatch() as latch:  # a Ctrl-C now must not leave the recording half written
+            rigstream.import_capture(s, r.capture, r.t_run)
+        if latch.fired and not r.aborted:
+            r.aborted = "interrupted (Ctrl-C)"
+
+
+def _finish(r: _Run) -> RunOutcome:
+    """Finish the recording (not to be cut by a Ctrl-C), drop the imported rig capture, judge."""
     with SigintLatch() as latch:
-        timing, invalid = _finish_recording(opts, profile, writer, s, aborted, fault_files, stats_path,
-                                            driver_stats_path, workdir, t_run)
+        timing, invalid = _finish_recording(r)
+    s, output = r.s, Path(r.opts.output)
     if s is not None and s.capture_imported:  # it is in the recording now
-        for p in (capture, control_path(capture)):
+        for p in (r.capture, control_path(r.capture)):
             p.unlink(missing_ok=True)
     if latch.fired:  # after the run: the recording is finished; not judged
-        return RunOutcome(Path(opts.output), None, timing, "interrupted (Ctrl-C)")
+        return RunOutcome(output, None, timing, "interrupted (Ctrl-C)")
     end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
     finished_s = time.monotonic() - end if end is not None else None
-    report = judge_recording(opts.output, png=opts.png)
-    add_metrics(opts.output, report.as_dict())
-    return RunOutcome(Path(opts.output), report, timing, aborted, invalid, finished_s)
+    report = judge_recording(r.opts.output, png=r.opts.png)
+    add_metrics(r.opts.output, report.as_dict())
+    return RunOutcome(output, report, timing, r.aborted, invalid, finished_s)
 
 
-def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: BenchNode | None,
-                      aborted: str | None, fault_files: dict[str, tuple[Path, Path]], stats_path: Path,
-                      driver_stats_path: Path, workdir: Path, t_run: list[int]) -> tuple[dict[str, Any], bool]:
+def _finish_recording(r: _Run) -> tuple[dict[str, Any], bool]:
     """After the children are gone: their logs, stats and stalls into the recording, which is then
     finished. Returns the timing figures and whether an abort was the rig's stall (INVALID)."""
-    merge_child_logs(writer, fault_files)
-    timing = _timing(stats_path, writer, t_run)
-    rig = rigtime.collect(stats_path, driver_stats_path, s, writer) if opts.mode == "realtime" else None
-    shutil.rmtree(workdir, ignore_errors=True)  # child stderr was quoted in any abort message
+    s, writer, aborted = r.s, r.writer, r.aborted
+    merge_child_logs(writer, r.fault_files)
+    timing = _timing(r.stats_path, writer, r.t_run)
+    rig = rigtime.collect(r.stats_path, r.driver_stats_path, s, writer) if r.opts.mode == "realtime" else None
+    shutil.rmtree(r.workdir, ignore_errors=True)  # child stderr was quoted in any abort message
     if s is not None and s.cpu_pct is not None:
         timing["bench_cpu_pct"] = s.cpu_pct
     if rig is not None:
@@ -301,10 +357,10 @@ def _finish_recording(opts: RunOptions, profile: Profile, writer: RunWriter, s: 
     if aborted:
         writer.event(time.time_ns(), "run_aborted", reason=aborted)
         if rig is not None and not aborted.startswith("interrupted"):
-            invalid = rigtime.stall_behind_abort(aborted, s, rig, profile)
+            invalid = rigtime.stall_behind_abort(aborted, s, rig, r.profile)
         if invalid is not None:
             writer.event(time.time_ns(), rigtime.INVALID_EVENT, reason=invalid)
-    writer.event(t_run[1], TIMING_EVENT, **timing)
+    writer.event(r.t_run[1], TIMING_EVENT, **timing)
     writer.close()  # the recording is finished now, whatever the judge makes of it
     return timing, bool(aborted) and invalid is not None
 
@@ -331,172 +387,6 @@ def _with_hook(progress, hook, children: Children):
             progress(frac)
 
     return both
-
-
-def _driver_state(s: BenchNode) -> str | None:
-    hb = s.heartbeats.get(s.node_id)
-    return hb.state if hb is not None else None
-
-
-def _startup(s: BenchNode, opts: RunOptions, codec: Codec) -> None:
-    plant_node = codec.node_ids["PLANT"]
-    need = [s.node_id] if opts.attach else [s.node_id, plant_node]
-    s.wait(lambda: all(n in s.heartbeats for n in need), opts.startup_timeout_s,
-           "heartbeat from " + " and ".join("driver" if n == s.node_id else "plant" for n in need))
-    for n in need:
-        hb = s.heartbeats[n]
-        if hb.protocol_version != codec.protocol_version:
-            who = "driver" if n == s.node_id else "plant emulator"
-            raise RunError(f"{who} (node {n}) speaks protocol version {hb.protocol_version}, this bench "
-                           f"{codec.protocol_version}: refusing to enable")
-
-
-def _open_session(s: BenchNode, bf: BenchFrames, opts: RunOptions) -> None:
-    """Take the driver over: stop it if a previous bench left it ENABLED (a stop needs no session),
-    ask for a session, bind every later frame to the granted one, clear a latched FAULT."""
-    if _driver_state(s) == "ENABLED":
-        send_stop(s, bf, "DISABLE", opts.reply_timeout_s)
-    s.grants.clear()
-    s.send(bf.open_session())
-    s.wait(lambda: any(bf.grant_matches(g) for g in s.grants), opts.reply_timeout_s, "SessionGrant")
-    grant = next(g for g in s.grants if bf.grant_matches(g))
-    bf.start_session(grant.session)
-    s.session = grant.session
-    s.writer.event(time.time_ns(), "session_opened", session=grant.session, request_tag=grant.request_tag)
-    if _driver_state(s) == "FAULT":  # e.g. an attached driver left in FAULT: clear it (refused if the cause persists)
-        s.send(bf.control("CLEAR_FAULT"))
-        s.wait(lambda: _driver_state(s) == "DISABLED", opts.reply_timeout_s, "DISABLED driver before configuring")
-
-
-def send_stop(s: BenchNode, bf: BenchFrames, command: str, timeout_s: float,
-              resend_s: float = STOP_RESEND_S) -> None:
-    """Send ``command`` (DISABLE or ESTOP) and repeat it every ``resend_s`` until the driver's
-    heartbeat shows it is no longer ENABLED (a lost or refused stop frame is never the last word)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        s.send(bf.control(command))
-        until = min(deadline, time.monotonic() + resend_s)
-        while _driver_state(s) == "ENABLED" and time.monotonic() < until:
-            s.pump(max(0.0, min(0.005, until - time.monotonic())))
-        if _driver_state(s) != "ENABLED":
-            return
-        if time.monotonic() >= deadline:
-            raise RunError(f"driver still ENABLED {timeout_s:g} s after {command} (sent repeatedly)")
-
-
-def _configure(s: BenchNode, bf: BenchFrames, opts: RunOptions) -> None:
-    _open_session(s, bf, opts)
-    timeout = LOCKSTEP_WATCHDOG_S if opts.mode == "lockstep" else None
-    for name, frame in bf.params(encoder_timeout_s=timeout, setpoint_timeout_s=timeout,
-                                 lockstep=opts.mode == "lockstep"):
-        s.acks.pop(name, None)
-        s.send(frame)
-        s.wait(lambda n=name: n in s.acks, opts.reply_timeout_s, f"ParamAck for {name}")
-        if s.acks[name] != "OK":
-            raise RunError(f"driver refused parameter {name}: {s.acks[name]}")
-
-
-def _stream_realtime(s: BenchNode, bf: BenchFrames, profile: Profile, progress) -> None:
-    period = bf.setpoint_period_ticks * bf.dt_s
-    n_sp = int(math.ceil(profile.n_ticks / bf.setpoint_period_ticks))
-    s.send(bf.setpoint(0))
-    t0 = s.t_profile_mono = time.monotonic()
-    s.send(bf.control("ENABLE"))
-    cpu0 = time.process_time()
-    k = 1
-    enabled_seen = False
-    stall_end = -math.inf
-    while k < n_sp:
-        now = time.monotonic()
-        due = t0 + k * period
-        if now >= due:
-            if now - due > period and due > stall_end:  # the bench itself did not keep its period
-                s.bench_stalls.append(Stall("bench", due, now - due))  # (once: not per setpoint caught up)
-                stall_end = now
-            s.send(bf.setpoint(k))
-            k += 1
-            if progress is not None and k % 20 == 0:
-                progress(k / n_sp)
-            continue
-        # Sleep to the next setpoint, then record what queued up meanwhile (the socket buffer holds
-        # seconds of traffic): one wake-up per setpoint instead of one per frame leaves the CPUs
-        # to the plant and the driver, whose loop is the one that must be on time.
-        time.sleep(due - now)
-        s.drain()
-        hb = s.heartbeats.get(s.node_id)
-        enabled_seen = check_enabled(_driver_state(s), hb.fault_code if hb else "?", enabled_seen,
-                                     time.monotonic() - t0)
-    # The plant's clock may have slipped behind the wall clock (host stalls): hold the last setpoint
-    # until the plant has run the whole profile (at most half the duration longer).
-    end = t0 + n_sp * period
-    give_up = end + 0.5 * profile.duration_s
-    while time.monotonic() < end or (s.ticks_since_start < profile.n_ticks and time.monotonic() < give_up):
-        time.sleep(period)
-        if time.monotonic() >= end:
-            s.send(bf.setpoint(n_sp - 1))
-        s.drain()
-    s.t_stream_end_mono = time.monotonic()
-    s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
-
-
-def _stream_lockstep(s: BenchNode, bf: BenchFrames, profile: Profile, opts: RunOptions, progress,
-                     rig_sequences: bool = False) -> None:
-    """Setpoint 0, then (unless the plant sends them, ``rig_sequences``) setpoint k once the command
-    for tick k*m - 1 is on the bus; until every tick's command was heard."""
-    m = bf.setpoint_period_ticks
-    n_ticks = profile.n_ticks
-    s.send(bf.control("ENABLE"))
-    s.wait(lambda: _driver_state(s) == "ENABLED", opts.reply_timeout_s, "ENABLED heartbeat")
-    s.last_cmd_seq = None
-    s.send(bf.setpoint(0))
-    done_ticks = 0  # commands seen for ticks 0 .. done_ticks-1
-    last_seen = None
-    t_last = time.monotonic()
-    while done_ticks < n_ticks:
-        s.pump(0.05)
-        if s.last_cmd_seq is not None and s.last_cmd_seq != last_seen:
-            last_seen = s.last_cmd_seq
-            done_ticks += 1
-            t_last = time.monotonic()
-            if done_ticks % m == 0 and done_ticks < n_ticks and not rig_sequences:
-                s.send(bf.setpoint(done_ticks // m))
-            if progress is not None and done_ticks % 100 == 0:
-                progress(done_ticks / n_ticks)
-        elif time.monotonic() - t_last > LOCKSTEP_TIMEOUT_S:
-            raise RunError(f"lockstep stalled at tick {done_ticks}: no motor command for {LOCKSTEP_TIMEOUT_S:g} s")
-        if _driver_state(s) == "FAULT":
-            raise RunError(f"driver faulted during the run: {s.heartbeats[s.node_id].fault_code}")
-
-
-def _shutdown(bus: Any, bf: BenchFrames, writer: RunWriter, s: BenchNode | None = None) -> None:
-    """Best effort: disable the driver whatever state the run is in (its watchdog would stop it anyway),
-    repeated until a heartbeat shows it is not ENABLED (at most SHUTDOWN_STOPS times).
-    ``bus`` records what it sends (:class:`WireTap`, under the bench's FaultyBus if any)."""
-    try:
-        for _ in range(SHUTDOWN_STOPS):
-            bus.send(*bf.control("DISABLE"))
-            writer.event(time.time_ns(), "shutdown_disable_sent")
-            if s is None:
-                return
-            until = time.monotonic() + STOP_RESEND_S
-            while time.monotonic() < until and _driver_state(s) == "ENABLED":
-                time.sleep(0.002)
-                s.drain(check=False)
-            if _driver_state(s) != "ENABLED":
-                return
-    except Exception:  # noqa: BLE001 - the bus may be gone; the driver's setpoint watchdog still stops it
-        pass
-
-
-def _linger(s: BenchNode, duration_s: float) -> None:
-    """After an abort: keep recording what the nodes say (their watchdog reactions) for a moment."""
-    end = time.monotonic() + duration_s
-    try:
-        while time.monotonic() < end:
-            time.sleep(0.005)
-            s.drain(check=False)
-    except Exception:  # noqa: BLE001 - best effort: the bus may be gone
-        pass
 
 
 def _timing(stats_path: Path, writer: RunWriter, t_run: list[int]) -> dict[str, Any]:
