@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Annotated
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -20,6 +21,14 @@ from bench.cli_common import (
     echo_err,
     handle_errors,
 )
+
+if TYPE_CHECKING:
+    from bench.profiles import Profile
+    from bench.protocol import Codec
+    from bench.recording.rigcapture import RigCaptureWriter
+    from plant_emulator.core import PlantCore
+    from plant_emulator.process import PlantLoopStats
+    from plant_emulator.rigside import SetpointSequencer
 
 
 @handle_errors
@@ -56,50 +65,28 @@ def emulate(
     """
     from bench.errors import ConfigError
     from bench.faults.runlog import wrap_child_bus, write_run_log
-    from bench.procutil import NoGC, StopFlag, die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
+    from bench.procutil import StopFlag
     from bench.profiles import load_profile
-    from bench.protocol import Codec
     from bench.transport import open_bus
-    from plant_emulator.core import PlantConfig, PlantCore
-    from plant_emulator.process import run_lockstep, run_realtime
-    from plant_emulator.rigside import CaptureTap, SetpointSequencer, loop_frame_ids
-    from bench.recording.rigcapture import RigCaptureWriter
+    from plant_emulator.rigside import CaptureTap
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="plant-emulator: %(message)s")
     if mode not in ("realtime", "lockstep"):
         raise ConfigError(f"unknown mode {mode!r} (realtime or lockstep)", field="--mode")
     stop = StopFlag()
-    die_with_parent(parent_pid)
-    set_timer_slack()
-    pin_to_cpu(cpu)
-    if spin:
-        lower_priority()  # a busy-polling loop must yield the CPU to anything else that wakes up
+    _prepare_process(parent_pid, cpu, spin)
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
-    codec = Codec.load()
-    plant = PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
-    if mode != "realtime" and capture is not None:
-        raise ConfigError("--capture is for realtime runs (a lockstep run is recorded by the bench)", field="--mode")
-    cap = None
-    if capture is not None:  # sized for the profile (about 6 frames of ~20 bytes per tick); grows if needed
-        cap = RigCaptureWriter(capture, loop_ids=loop_frame_ids(codec, driver_node_id),
-                               size_hint=int(prof.n_ticks * 160) + (1 << 20))
-    seq = SetpointSequencer(codec, prof, driver_node_id, sequence_tag) if sequence_tag is not None else None
+    codec, plant = _plant(prof, driver_node_id)
+    cap, seq = _rig_side(codec, prof, mode, driver_node_id, capture, sequence_tag)
     with open_bus(cfg) as raw_bus:
         tapped = CaptureTap(raw_bus, cap) if cap is not None else raw_bus
         bus = wrap_child_bus(tapped, faults, node="plant", codec=codec, driver_node_id=driver_node_id)
         if verbose:
             echo_err(f"plant-emulator: {prof.name} ({prof.rig.kind}) {mode} on {cfg.describe()}")
         try:
-            if mode == "realtime":
-                max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
-                with NoGC():
-                    stats = run_realtime(bus, plant, lambda: bool(stop), max_ticks=max_ticks, spin=spin,
-                                         capture=cap, sequencer=seq)
-            else:
-                stats = run_lockstep(bus, plant, lambda: bool(stop), n_ticks=prof.n_ticks,
-                                     setpoint_period_ticks=prof.setpoint_decimation, gate_setpoints=gate_setpoints,
-                                     spin=spin, sequencer=seq)
+            stats = _run_loop(bus, plant, lambda: bool(stop), prof, mode, duration_s=duration_s, spin=spin,
+                              gate_setpoints=gate_setpoints, capture=cap, sequencer=seq)
         finally:
             write_run_log(bus, fault_log)
             if cap is not None:
@@ -109,6 +96,59 @@ def emulate(
         stats_json.write_text(json.dumps(figures))
     if verbose:
         echo_err(f"plant-emulator: stopped: {figures}")
+
+
+def _prepare_process(parent_pid: int | None, cpu: int | None, spin: bool) -> None:
+    """The loop process: dies with its parent, tight timer slack, pinned; a busy-polling one yields."""
+    from bench.procutil import die_with_parent, lower_priority, pin_to_cpu, set_timer_slack
+
+    die_with_parent(parent_pid)
+    set_timer_slack()
+    pin_to_cpu(cpu)
+    if spin:
+        lower_priority()  # a busy-polling loop must yield the CPU to anything else that wakes up
+
+
+def _plant(prof: Profile, driver_node_id: int) -> tuple[Codec, PlantCore]:
+    """The codec and the profile's emulated rig, wired to the driver ``driver_node_id``."""
+    from bench.protocol import Codec
+    from plant_emulator.core import PlantConfig, PlantCore
+
+    codec = Codec.load()
+    return codec, PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
+
+
+def _rig_side(codec: Codec, prof: Profile, mode: str, driver_node_id: int, capture: Path | None,
+              sequence_tag: int | None) -> tuple[RigCaptureWriter | None, SetpointSequencer | None]:
+    """The rig capture (``--capture``, realtime only) and the setpoint sequencer (``--sequence-tag``)."""
+    from bench.errors import ConfigError
+    from bench.recording.rigcapture import RigCaptureWriter
+    from plant_emulator.rigside import SetpointSequencer, loop_frame_ids
+
+    if mode != "realtime" and capture is not None:
+        raise ConfigError("--capture is for realtime runs (a lockstep run is recorded by the bench)", field="--mode")
+    cap = None
+    if capture is not None:  # sized for the profile (about 6 frames of ~20 bytes per tick); grows if needed
+        cap = RigCaptureWriter(capture, loop_ids=loop_frame_ids(codec, driver_node_id),
+                               size_hint=int(prof.n_ticks * 160) + (1 << 20))
+    seq = SetpointSequencer(codec, prof, driver_node_id, sequence_tag) if sequence_tag is not None else None
+    return cap, seq
+
+
+def _run_loop(bus: Any, plant: PlantCore, should_stop: Callable[[], bool], prof: Profile, mode: str, *,
+              duration_s: float | None, spin: bool, gate_setpoints: bool, capture: RigCaptureWriter | None,
+              sequencer: SetpointSequencer | None) -> PlantLoopStats:
+    """The plant's loop in ``mode`` until stopped (realtime: or ``duration_s``); its figures."""
+    from bench.procutil import NoGC
+    from plant_emulator.process import run_lockstep, run_realtime
+
+    if mode == "realtime":
+        max_ticks = None if duration_s is None else int(round(duration_s * prof.controller.rate_hz))
+        with NoGC():
+            return run_realtime(bus, plant, should_stop, max_ticks=max_ticks, spin=spin,
+                                capture=capture, sequencer=sequencer)
+    return run_lockstep(bus, plant, should_stop, n_ticks=prof.n_ticks, setpoint_period_ticks=prof.setpoint_decimation,
+                        gate_setpoints=gate_setpoints, spin=spin, sequencer=sequencer)
 
 
 def main() -> None:
