@@ -129,41 +129,6 @@ class RunOutcome:
         return self.report.verdict if self.report is not None else "ABORTED"
 
 
-def _child_args(r: _Run) -> tuple[list[str], list[str]]:
-    """The plant emulator's and the motor driver's command lines (after the interpreter or program)."""
-    opts, profile = r.opts, r.profile
-    bus_args = opts.bus.cli_args()
-    plant = ["-m", "plant_emulator", str(r.workdir / "profile.yaml"), "--mode", opts.mode, *bus_args,
-             "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(r.stats_path)]
-    driver = [*([] if opts.driver_exe else ["-m", "bench.driver"]), *bus_args, "--node-id", str(opts.driver_node_id),
-              "--rate-hz", repr(profile.controller.rate_hz)]
-    if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
-        driver += ["--first-session", str(DriverConfig().first_session)]
-    if not opts.driver_exe:  # the C driver keeps no stall statistics
-        driver += ["--stats-json", str(r.driver_stats_path)]
-    for node, args in (("plant", plant), ("driver", driver)):
-        if node in r.fault_files:
-            ff, log = r.fault_files[node]
-            args += ["--faults", str(ff), "--fault-log", str(log)]
-    # Lockstep does not poll: polling would remove two wake-ups a tick (measured with the plant sending the
-    # setpoints: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host), but the polling pair then starves
-    # every other listener on such a host (python-can's logger dropped frames of the run: tests/test_can_mcap.py)
-    spins = opts.mode == "realtime"
-    if spins and opts.spin in ("plant", "both"):
-        plant.append("--spin")
-    if spins and opts.spin in ("driver", "both"):
-        driver.append("--spin")
-    ncpu = os.cpu_count() or 1
-    if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
-        plant += ["--cpu", str(ncpu - 2)]
-        driver += ["--cpu", str(ncpu - 1)]
-    if r.rig_seq:
-        plant += ["--sequence-tag", str(r.tag)]
-    if r.by_rig:
-        plant += ["--capture", str(r.capture)]
-    return plant, driver
-
-
 @dataclass
 class _Run:
     """One ``bench run``'s parts: those made before the bus is opened, then the rest as the run goes
@@ -270,6 +235,41 @@ def _start_children(r: _Run) -> None:
     pf = process_faults(r.profile.faults)
     if pf:
         r.pfaults = r.s.process_faults = ProcessFaults(pf, r.children, r.writer)
+
+
+def _child_args(r: _Run) -> tuple[list[str], list[str]]:
+    """The plant emulator's and the motor driver's command lines (after the interpreter or program)."""
+    opts, profile = r.opts, r.profile
+    bus_args = opts.bus.cli_args()
+    plant = ["-m", "plant_emulator", str(r.workdir / "profile.yaml"), "--mode", opts.mode, *bus_args,
+             "--driver-node-id", str(opts.driver_node_id), "--stats-json", str(r.stats_path)]
+    driver = [*([] if opts.driver_exe else ["-m", "bench.driver"]), *bus_args, "--node-id", str(opts.driver_node_id),
+              "--rate-hz", repr(profile.controller.rate_hz)]
+    if opts.mode == "lockstep":  # the offline simulator's session value: the same bytes on the bus
+        driver += ["--first-session", str(DriverConfig().first_session)]
+    if not opts.driver_exe:  # the C driver keeps no stall statistics
+        driver += ["--stats-json", str(r.driver_stats_path)]
+    for node, args in (("plant", plant), ("driver", driver)):
+        if node in r.fault_files:
+            ff, log = r.fault_files[node]
+            args += ["--faults", str(ff), "--fault-log", str(log)]
+    # Lockstep does not poll: polling would remove two wake-ups a tick (measured with the plant sending the
+    # setpoints: sine 4,100 -> 6,800-7,100 ticks/s on this 2-vCPU host), but the polling pair then starves
+    # every other listener on such a host (python-can's logger dropped frames of the run: tests/test_can_mcap.py)
+    spins = opts.mode == "realtime"
+    if spins and opts.spin in ("plant", "both"):
+        plant.append("--spin")
+    if spins and opts.spin in ("driver", "both"):
+        driver.append("--spin")
+    ncpu = os.cpu_count() or 1
+    if opts.pin_cpus and ncpu >= 2:  # the two loop processes on the last two CPUs, one each
+        plant += ["--cpu", str(ncpu - 2)]
+        driver += ["--cpu", str(ncpu - 1)]
+    if r.rig_seq:
+        plant += ["--sequence-tag", str(r.tag)]
+    if r.by_rig:
+        plant += ["--capture", str(r.capture)]
+    return plant, driver
 
 
 def _run_profile(r: _Run, progress: Callable[[float], None] | None) -> None:
