@@ -22,6 +22,7 @@ from typing import Any
 
 from bench.errors import ConfigError, ProtocolError, TransportError
 from bench.protocol import Codec
+from bench.recording.loop_topics import LOOP_TOPIC
 from bench.recording.writer import EVENT_SCHEMA as _EVENT_SCHEMA
 
 __all__ = ["DEFAULT_ADDRESS", "LAYOUT_PATH", "LIVE_TOPIC", "LiveView", "layout_json", "parse_address"]
@@ -174,8 +175,9 @@ def _plain(v: Any) -> bool:
 
 def layout_json() -> str:
     """The Foxglove layout for runs, live and recorded: tau_d and tau_s, the error, tau_m, the driver
-    state. It plots the ``/can/<Message>`` topics that both the recordings and the live view carry;
-    the error panel also shows ``/bench/live.error_nm`` (live only: recordings have no such topic)."""
+    state. Each panel plots the recordings' judged ticks (``/loop/tick``, every recording) and the
+    ``/can/<Message>`` topics the live view and offline recordings carry; the error panel also shows
+    ``/bench/live.error_nm`` (live only)."""
     import foxglove.layouts as fl
 
     def plot(*series: tuple[str, str]) -> Any:
@@ -183,15 +185,21 @@ def layout_json() -> str:
 
     drv = "{node_id==1}"
     layout = fl.Layout(content=fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(proportion=2, content=plot(("/can/TorqueSetpoint" + drv + ".TauD", "tau_d [N m]"),
-                                                ("/can/DriverTelemetry" + drv + ".TauS", "tau_s [N m]"),
+        fl.SplitItem(proportion=2, content=plot((LOOP_TOPIC + ".tau_d_nm", "tau_d [N m]"),
+                                                (LOOP_TOPIC + ".tau_s_nm", "tau_s [N m]"),
+                                                ("/can/TorqueSetpoint" + drv + ".TauD", "tau_d setpoint [N m]"),
+                                                ("/can/DriverTelemetry" + drv + ".TauS", "tau_s telemetry [N m]"),
                                                 ("/can/PlantTruth" + drv + ".TauSTrue", "tau_s true [N m]"))),
-        fl.SplitItem(proportion=1, content=plot((LIVE_TOPIC + ".error_nm", "error tau_d - tau_s [N m] (live)"))),
-        fl.SplitItem(proportion=1, content=plot(("/can/MotorCommand" + drv + ".TauM", "tau_m [N m]"))),
+        fl.SplitItem(proportion=1, content=plot((LOOP_TOPIC + ".error_nm", "error tau_d - tau_s [N m]"),
+                                                (LIVE_TOPIC + ".error_nm", "error tau_d - tau_s [N m] (live)"))),
+        fl.SplitItem(proportion=1, content=plot((LOOP_TOPIC + ".tau_m_nm", "tau_m [N m]"),
+                                                ("/can/MotorCommand" + drv + ".TauM", "tau_m command [N m]"))),
         fl.SplitItem(proportion=1, content=fl.StateTransitionsPanel(config=fl.StateTransitionsConfig(paths=[
             fl.StateTransitionsSeries(value="/can/Heartbeat" + drv + ".State", label="driver state"),
-            fl.StateTransitionsSeries(value="/can/MotorCommand" + drv + ".Active", label="QP active"),
-            fl.StateTransitionsSeries(value="/can/MotorCommand" + drv + ".Saturated", label="saturated"),
+            fl.StateTransitionsSeries(value=LOOP_TOPIC + ".active", label="QP active"),
+            fl.StateTransitionsSeries(value=LOOP_TOPIC + ".saturated", label="saturated"),
+            fl.StateTransitionsSeries(value="/can/MotorCommand" + drv + ".Active", label="QP active (frames)"),
+            fl.StateTransitionsSeries(value="/can/MotorCommand" + drv + ".Saturated", label="saturated (frames)"),
         ]))),
     ]))
     return json.dumps(json.loads(layout.to_json()), indent=2, sort_keys=True) + "\n"

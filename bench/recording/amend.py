@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -21,8 +21,13 @@ from bench.errors import RecordingError
 from bench.recording.writer import METRICS_TOPIC, _finite_or_none
 
 
-def add_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
-    """Rewrite ``path`` with ``metrics`` on its ``/metrics`` topic (replacing the file atomically)."""
+def add_metrics(path: str | Path, metrics: Mapping[str, Any], *,
+                more: Callable[[Writer], Any] | None = None, replace_topics: Collection[str] = ()) -> None:
+    """Rewrite ``path`` with ``metrics`` on its ``/metrics`` topic (replacing the file atomically).
+
+    ``more``: called with the new file's writer after the copy, to write more topics (the loop topics,
+    :mod:`bench.recording.loop_topics`); ``replace_topics``: topics not copied (what ``more`` writes
+    anew, so that amending twice gives the same file)."""
     src = Path(path)
     tmp = src.with_name(src.name + ".metrics.tmp")
     last_t = 0
@@ -35,9 +40,13 @@ def add_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
             cid: dict[int, int] = {}
             metrics_ch = None
             for rec in StreamReader(fh, validate_crcs=False).records:
+                if isinstance(rec, DataEnd):  # the summary only repeats schemas and channels: copying them
+                    break                     # too would define every channel twice
                 if isinstance(rec, Schema):
                     sid[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
                 elif isinstance(rec, Channel):
+                    if rec.topic in replace_topics:
+                        continue
                     cid[rec.id] = w.register_channel(rec.topic, rec.message_encoding, sid.get(rec.schema_id, 0),
                                                      dict(rec.metadata))
                     if rec.topic == METRICS_TOPIC:
@@ -53,6 +62,8 @@ def add_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
                 raise RecordingError(f"{src}: no {METRICS_TOPIC} channel; not a bench recording")
             text = json.dumps(_finite_or_none(dict(metrics)), separators=(",", ":"), allow_nan=False)
             w.add_message(metrics_ch, last_t, text.encode(), last_t, seq + 1)
+            if more is not None:
+                more(w)
             w.finish()
         os.replace(tmp, src)
     except (McapError, ValueError, OSError, EOFError) as exc:

@@ -12,7 +12,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from bench.errors import RecordingError
-from bench.recording.frame import RawFrame
+from bench.recording.frame import RawFrame, raw_decoder, schema_bytes
 from bench.recording.writer import CAPTURE_TOPIC, EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC, unpack_capture
 
 
@@ -34,10 +34,19 @@ class Recording:
         return self.metadata.get("run", {})
 
 
-def _raw_frame(message: Any) -> RawFrame:
-    """One ``/can/raw`` message as the frame it records."""
-    obj = json.loads(message.data)
-    return RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"]))
+class _RawFrames:
+    """``/can/raw`` messages as the frames they record, each read in the form its channel's schema
+    says (base64; hex in recordings made before base64)."""
+
+    def __init__(self) -> None:
+        self._by_schema: dict[int, Any] = {}
+
+    def __call__(self, schema: Any, message: Any) -> RawFrame:
+        sid = schema.id if schema is not None else 0
+        decode = self._by_schema.get(sid)
+        if decode is None:
+            decode = self._by_schema[sid] = raw_decoder(schema_bytes(schema))
+        return decode(message.log_time, message.data)
 
 
 def _summary(reader: Any, p: Path) -> Any:
@@ -64,10 +73,11 @@ def read_recording(path: str | Path) -> Recording:
             metrics: dict[str, Any] | None = None
             topics: dict[str, int] = {}
             captured: list[RawFrame] = []
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            raw = _RawFrames()
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
                 topics[channel.topic] = topics.get(channel.topic, 0) + 1
                 if channel.topic == RAW_TOPIC:
-                    frames.append(_raw_frame(message))
+                    frames.append(raw(schema, message))
                 elif channel.topic == CAPTURE_TOPIC:
                     captured.extend(unpack_capture(message.data))
                 elif channel.topic == EVENTS_TOPIC:
@@ -93,12 +103,13 @@ class StreamedFrames:
         self.path, self.topic = path, topic
 
     def __iter__(self):
+        raw = _RawFrames()
         with self.path.open("rb") as fh:
-            for _schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
+            for schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
                 if self.topic == CAPTURE_TOPIC:
                     yield from unpack_capture(msg.data)
                 else:
-                    yield _raw_frame(msg)
+                    yield raw(schema, msg)
 
 
 def stream_recording(path: str | Path) -> Recording:

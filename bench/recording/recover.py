@@ -17,11 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from bench.errors import RecordingError
+from bench.recording.frame import raw_encoder, schema_bytes
 from bench.recording.writer import CAPTURE_TOPIC, EVENTS_TOPIC, RAW_TOPIC
 
 
@@ -37,7 +38,7 @@ class RecoveryResult:
 
 
 def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: dict[int, int],
-                     messages: list[Message]) -> int:
+                     messages: list[Message], schemas: dict[int, Schema]) -> int:
     """A realtime run's frames recorded by the rig (``<src>.rig``, see bench.recording.rigcapture) after
     the last frame the bench itself recorded: added as /can/capture and /can/raw messages. Returns how
     many frames were added."""
@@ -49,6 +50,8 @@ def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: di
     if not rig.exists() or cap_ch is None:
         return 0
     frame_ids = {old for old, c in channels.items() if c.topic in (CAPTURE_TOPIC, RAW_TOPIC)}
+    raw_schema = next((schemas.get(c.schema_id) for c in channels.values() if c.topic == RAW_TOPIC), None)
+    raw_message = raw_encoder(schema_bytes(raw_schema))  # the form of the file's own /can/raw
     after = max((m.publish_time if m.channel_id in frame_ids else 0 for m in messages), default=0) + 1
     n = 0
     try:
@@ -58,8 +61,7 @@ def _add_rig_capture(w: Writer, src: Path, channels: dict[int, Channel], cid: di
         if raw_ch is not None:
             for t, fid, data in iter_control(rig):
                 if t >= after:
-                    w.add_message(raw_ch, t, b'{"id":%d,"dlc":%d,"data":"%s"}' % (fid, len(data), data.hex().encode()),
-                                  t, 0)
+                    w.add_message(raw_ch, t, raw_message(fid, data), t, 0)
     except (RecordingError, OSError, ValueError):  # what was added before the damage stays
         return n
     for p in (rig, control_path(rig)):  # it is in the recovered file now (and it takes RAM)
@@ -83,6 +85,8 @@ def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
         with src.open("rb") as fh:
             try:
                 for rec in StreamReader(fh, validate_crcs=False).records:
+                    if isinstance(rec, DataEnd):  # a finished file: the summary only repeats what came
+                        break
                     if isinstance(rec, Schema):
                         schemas[rec.id] = rec
                     elif isinstance(rec, Channel):
@@ -113,7 +117,7 @@ def recover(src: str | Path, dst: str | Path | None = None) -> RecoveryResult:
                 w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
                 last_t = max(last_t, m.log_time)
                 kept += 1
-        rig = _add_rig_capture(w, src, channels, cid, messages)
+        rig = _add_rig_capture(w, src, channels, cid, messages, schemas)
         kept += rig
         if events_ch is not None:
             note = {"kind": "recovered", "from": str(src), "messages": kept, "truncated": truncated, "reason": reason,

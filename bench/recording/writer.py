@@ -2,9 +2,11 @@
 
 One run is one MCAP file (integer nanosecond log times):
 
-- ``/can/raw``: every frame seen on the bus, in arrival order (``{"id", "data", "dlc"}``, data as hex);
-  in capture mode (realtime runs) only the control-plane frames, and ``/can/capture`` holds every
-  frame in arrival order (compact binary batches);
+- ``/can/raw``: every frame seen on the bus, in arrival order (``{"id", "data", "dlc"}``, data as
+  base64, see :mod:`bench.recording.frame`); in capture mode (bus runs) only the control-plane frames,
+  and ``/can/capture`` holds every frame in arrival order (compact binary batches, a custom message
+  encoding Foxglove lists but cannot decode: ``/loop/tick`` is their plottable view, see
+  :mod:`bench.recording.loop_topics`);
 - ``/can/<MessageName>``: the decoded signals of each frame (JSON, one JSON schema per message, so
   Foxglove can plot them), with ``node_id``;
 - ``/bench/events``: run and fault events (``{"kind", ...}``);
@@ -28,11 +30,18 @@ from typing import IO, Any, Protocol
 from mcap.writer import CompressionType, Writer
 
 from bench.errors import ProtocolError, RecordingError
-from bench.recording.frame import RawFrame
+from bench.recording.frame import RAW_SCHEMA, RawFrame, raw_message
 
 RAW_TOPIC = "/can/raw"
 CAPTURE_TOPIC = "/can/capture"
 CAPTURE_ENCODING = "sea_bench.capture.v1"  # frames: <q log_time_ns, H id, B dlc, dlc bytes> repeated
+#: the /can/capture channel's schema record: the payload layout, in words (a custom encoding: no
+#: schema language describes it; a schema record rather than none, since Foxglove versions that read
+#: an unindexed file refuse the whole file on a channel without schema, not just the topic)
+CAPTURE_SCHEMA_NAME = "sea_bench.CaptureBlock"
+CAPTURE_SCHEMA_ENCODING = "x-sea-bench-struct"
+CAPTURE_SCHEMA = (b"little-endian frames, repeated to the end of the message: int64 log_time_ns, uint16 "
+                  b"arbitration_id, uint8 dlc, dlc bytes of payload (Python struct '<qHB' + payload)")
 CAPTURE_BATCH = 512
 #: the header of one frame in a /can/capture payload (log time ns, id, dlc), followed by its bytes
 CAPTURE_HEAD = struct.Struct("<qHB")
@@ -40,22 +49,13 @@ EVENTS_TOPIC = "/bench/events"
 METRICS_TOPIC = "/metrics"
 DECODED_PREFIX = "/can/"
 
-_RAW_SCHEMA = {
-    "title": "CanFrame",
-    "type": "object",
-    "properties": {
-        "id": {"type": "integer", "description": "11-bit arbitration id"},
-        "dlc": {"type": "integer"},
-        "data": {"type": "string", "description": "payload, hex"},
-    },
-}
 EVENT_SCHEMA = {
     "title": "BenchEvent",
     "type": "object",
     "properties": {"kind": {"type": "string"}},
     "additionalProperties": True,
 }
-_METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "additionalProperties": True}
+_METRICS_SCHEMA = {"title": "RunMetrics", "type": "object", "properties": {}, "additionalProperties": True}
 
 
 def pack_capture(batch: list[RawFrame]) -> bytes:
@@ -135,7 +135,7 @@ class RunWriter:
         self._codec = codec
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="sea-bench")
-        self._raw_ch = self._channel(RAW_TOPIC, _RAW_SCHEMA)
+        self._raw_ch = self._channel(RAW_TOPIC, RAW_SCHEMA)
         self._event_ch = self._channel(EVENTS_TOPIC, EVENT_SCHEMA)
         self._metrics_ch = self._channel(METRICS_TOPIC, _METRICS_SCHEMA)
         self._decoded: dict[str, int] = {}
@@ -157,8 +157,7 @@ class RunWriter:
         #: frames recorded per payload length while ``count_traffic`` is set (the run's bus load)
         self.traffic: dict[int, int] = {}
         self.count_traffic = False
-        self._capture_ch = self._writer.register_channel(topic=CAPTURE_TOPIC, message_encoding=CAPTURE_ENCODING,
-                                                         schema_id=0) if capture else None
+        self._capture_ch = self._capture_channel() if capture else None
         self.decode_errors = 0
         self._closed = False
         for name, data in dict(metadata).items():
@@ -171,6 +170,17 @@ class RunWriter:
             name=str(schema.get("title", topic)), encoding="jsonschema", data=json.dumps(schema).encode()
         )
         return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+    def _capture_channel(self) -> int:
+        sid = self._writer.register_schema(name=CAPTURE_SCHEMA_NAME, encoding=CAPTURE_SCHEMA_ENCODING,
+                                           data=CAPTURE_SCHEMA)
+        return self._writer.register_channel(topic=CAPTURE_TOPIC, message_encoding=CAPTURE_ENCODING, schema_id=sid)
+
+    @property
+    def mcap_writer(self) -> Writer:
+        """The underlying mcap writer, for writers of more topics before :meth:`close` (the loop topics,
+        :mod:`bench.recording.loop_topics`)."""
+        return self._writer
 
     def _put(self, channel: int, log_time_ns: int, obj: Mapping[str, Any]) -> None:
         self._seq += 1
@@ -247,10 +257,9 @@ class RunWriter:
         self._stream.flush()
 
     def _raw_message(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
-        self._seq += 1  # formatted directly: the raw topic is written for every frame of a run
-        self._writer.add_message(self._raw_ch, log_time_ns,
-                                 b'{"id":%d,"dlc":%d,"data":"%s"}' % (arbitration_id, len(data), data.hex().encode()),
-                                 log_time_ns, self._seq)
+        self._seq += 1
+        self._writer.add_message(self._raw_ch, log_time_ns, raw_message(arbitration_id, data), log_time_ns,
+                                 self._seq)
 
     def _decoded_frame(self, log_time_ns: int, arbitration_id: int, data: bytes) -> None:
         try:

@@ -12,9 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.errors import RecordingError
+from bench.errors import ProtocolError, RecordingError
 from bench.profiles import Limit, Profile, load_profile_text
 from bench.protocol import Codec
+from bench.recording.amend import add_metrics
+from bench.recording.loop_topics import LOOP_TOPIC, write_loop_topics
 from bench.recording.metadata import DBC_ATTACHMENT, PROFILE_ATTACHMENT
 from bench.recording.reader import Recording, stream_recording
 from bench.recording.writer import RunWriter
@@ -159,6 +161,11 @@ def judge_recording(path: str | Path, *, png: str | Path | None = None, profile:
 
 def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
     """Judge a recording (read from a file, or the frames a run just recorded)."""
+    return _judge(rec, png, profile)[0]
+
+
+def _judge(rec: Recording, png: str | Path | None, profile: Profile | None) -> tuple[Report, RunSeries, Profile]:
+    """:func:`judge_run`, with the series it judged and the profile it judged them against."""
     profile = profile or recording_profile(rec)
     codec = recording_codec(rec)
     series = recording_series(rec, profile, codec)
@@ -171,10 +178,10 @@ def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile
     if png is not None:
         plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
     if metrics["mode"] not in REALTIME_MODES:
-        return report
+        return report, series, profile
     metrics.update(realtime_figures(rec, series, profile))
     budget, reason = realtime_verdict(metrics, profile, rec.events)
-    return Report(report.profile, metrics, report.results, budget, reason)
+    return Report(report.profile, metrics, report.results, budget, reason), series, profile
 
 
 def judge_series(series: RunSeries, profile: Profile, *, mode: str,
@@ -301,15 +308,70 @@ def _fmt(v: float) -> str:
 
 def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,
                     png: str | Path | None = None) -> Report:
-    """Judge what ``writer`` recorded (kept in memory), write the report into ``/metrics``, close the file."""
+    """Judge what ``writer`` recorded (kept in memory), write the judged ticks as ``/loop/tick`` and
+    the report into ``/metrics``, close the file."""
     rec = Recording(writer.path or Path("<stream>"), writer.kept_frames or [], writer.kept_events, metadata,
                     {k: v[1] for k, v in attachments.items()}, None)
     report = None
     try:
-        report = judge_run(rec, png=png)
+        report, series, profile = _judge(rec, png, None)
+        write_run_loop_topics(writer.mcap_writer, rec, series, profile)
     finally:
         writer.close(report.as_dict() if report is not None else None)
     return report
+
+
+def judge_and_amend(path: str | Path, *, png: str | Path | None = None) -> Report:
+    """Judge a finished recording, then rewrite it with the report in ``/metrics`` and the judged
+    ticks as ``/loop/tick`` (a bus run: its recording is finished first, judged after)."""
+    rec = stream_recording(path)
+    report, series, profile = _judge(rec, png, None)
+    add_metrics(path, report.as_dict(), more=lambda w: write_run_loop_topics(w, rec, series, profile),
+                replace_topics=(LOOP_TOPIC,))
+    return report
+
+
+def write_run_loop_topics(writer: Any, rec: Recording, series: RunSeries, profile: Profile) -> int:
+    """The judged ticks of ``rec`` as ``/loop/tick`` (:mod:`bench.recording.loop_topics`) into ``writer``
+    (an mcap writer), on the recording's clock. Returns the messages written."""
+    if not len(series.t_s):
+        return 0
+    rate_hz = profile.controller.rate_hz
+    return write_loop_topics(writer, series, rate_hz=rate_hz, t0_ns=first_tick_ns(rec, series),
+                             time_scale=_pace(rec, rate_hz), n_ticks=profile.n_ticks)
+
+
+def _pace(rec: Recording, rate_hz: float) -> float:
+    """Seconds of the recording's clock per second of tick time: 1, but for a lockstep run (which ticks
+    at its own pace) its mean pace, from the run's timing event."""
+    if rec.run.get("mode") != "lockstep":
+        return 1.0
+    achieved = next((ev.get("achieved_rate_hz") for _t, ev in rec.events if ev.get("kind") == TIMING_EVENT), None)
+    return rate_hz / float(achieved) if achieved and float(achieved) > 0 else 1.0
+
+
+def first_tick_ns(rec: Recording, series: RunSeries) -> int:
+    """Log time of the first judged tick: the first EncoderFeedback frame of tick ``series.tick0``
+    after the run's first setpoint (a run without encoder frames: that setpoint's)."""
+    codec = recording_codec(rec)
+    seq = series.tick0 & 0xFFFF
+    t_setpoint = None
+    for fr in rec.frames:
+        try:
+            name = codec.identify(fr.arbitration_id)[0]
+        except ProtocolError:
+            continue
+        if t_setpoint is None:
+            t_setpoint = fr.log_time_ns if name == "TorqueSetpoint" else None
+        elif name == "EncoderFeedback" and series.source == "encoders":
+            try:
+                if int(codec.decode(fr.arbitration_id, fr.data).signals["Seq"]) == seq:
+                    return fr.log_time_ns
+            except ProtocolError:
+                continue
+        elif series.source != "encoders":
+            break
+    return t_setpoint or 0
 
 
 def report_json(report: Report) -> str:
