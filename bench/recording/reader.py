@@ -10,6 +10,8 @@ from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, DataEnd, Message, Schema
+from mcap.stream_reader import StreamReader
 
 from bench.errors import RecordingError
 from bench.recording.frame import RawFrame, raw_decoder, schema_bytes
@@ -103,13 +105,27 @@ class StreamedFrames:
         self.path, self.topic = path, topic
 
     def __iter__(self):
+        # read linearly, chunk after chunk: the indexed reader (iter_messages) decodes every chunk
+        # before it yields a message, so memory grew with the run and the first frame came last
         raw = _RawFrames()
+        capture = self.topic == CAPTURE_TOPIC
+        schemas: dict[int, Schema] = {}
+        wanted: dict[int, Schema | None] = {}
         with self.path.open("rb") as fh:
-            for schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
-                if self.topic == CAPTURE_TOPIC:
-                    yield from unpack_capture(msg.data)
-                else:
-                    yield raw(schema, msg)
+            for rec in StreamReader(fh, validate_crcs=False).records:
+                if isinstance(rec, Message):
+                    if rec.channel_id in wanted:
+                        if capture:
+                            yield from unpack_capture(rec.data)
+                        else:
+                            yield raw(wanted[rec.channel_id], rec)
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    if rec.topic == self.topic:
+                        wanted[rec.id] = schemas.get(rec.schema_id)
+                elif isinstance(rec, DataEnd):  # the summary repeats what came before
+                    return
 
 
 def stream_recording(path: str | Path) -> Recording:
