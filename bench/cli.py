@@ -211,6 +211,18 @@ def recover(recording: Annotated[Path, typer.Argument(help="a cut-off MCAP recor
     res = do_recover(recording, output)
     state = "was cut off" if res.truncated else "was complete"
     typer.echo(f"{recording} {state}; kept {res.messages} messages on {res.channels} channels -> {res.output}")
+    _recovered_loop_topics(res.output)
+
+
+def _recovered_loop_topics(path: Path) -> None:
+    """A recovered run's judged ticks as /loop/tick (so Foxglove plots it), when it can be judged."""
+    from bench.errors import BenchError
+    from bench.report.judge import judge_and_amend
+
+    try:
+        judge_and_amend(path, with_metrics=False)
+    except BenchError as exc:
+        echo_err(f"bench: {path}: no /loop/tick (the recording cannot be judged: {exc})")
 
 
 @app.command()

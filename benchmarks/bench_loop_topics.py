@@ -1,7 +1,9 @@
 """What ``/loop/tick`` costs at the end of a run: the write per message and per tick, extrapolated.
 
     python benchmarks/bench_loop_topics.py --realtime 60        # a realtime sine run, then the figures
+    python benchmarks/bench_loop_topics.py --realtime 60 --set timeouts.encoder_s=0.1  # a loaded host
     python benchmarks/bench_loop_topics.py --sim 60             # an offline sine run (no bus)
+    python benchmarks/bench_loop_topics.py --sim 60 --capture   # ... re-recorded as a realtime run records
     python benchmarks/bench_loop_topics.py --recording run.mcap # an existing recording
 
 On one recording: the judge (series from the frames), the decimation alone (numpy, per tick), the
@@ -37,12 +39,14 @@ TICKS_10_MIN = 3_000_000
 def _make(args: argparse.Namespace, workdir: Path) -> Path:
     if args.recording:
         return Path(args.recording)
-    prof = load_profile("sine", [f"duration_s={args.realtime or args.sim}"])
+    prof = load_profile("sine", [f"duration_s={args.realtime or args.sim}", *args.set])
     out = workdir / "run.mcap"
     if args.sim:
         from bench.sim.offline import simulate
 
         simulate(prof, out)
+        if args.capture:
+            out = _as_capture(out, workdir / "capture.mcap")
     else:
         from bench.runner.run import RunOptions, run_on_bus
         from bench.transport import resolve_bus_config
@@ -50,6 +54,27 @@ def _make(args: argparse.Namespace, workdir: Path) -> Path:
         o = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="realtime"))
         print(f"run: {o.verdict} {o.aborted or ''}")
     return out
+
+
+def _as_capture(src: Path, dst: Path) -> Path:
+    """The frames of an offline recording re-recorded the way a realtime run records them (every frame
+    in /can/capture batches, the control plane also per frame), as a realtime recording: what the
+    judge step of a long realtime run works on, when the host is too loaded to run one."""
+    from bench.protocol import Codec
+    from bench.recording import RunWriter, read_recording
+    from bench.recording.metadata import DBC_ATTACHMENT
+
+    rec = read_recording(src)
+    meta = {k: dict(v) for k, v in rec.metadata.items()}
+    meta["run"]["mode"] = "realtime"
+    att = {k: ("text/plain", v) for k, v in rec.attachments.items()}
+    codec = Codec.from_string(rec.attachments[DBC_ATTACHMENT].decode())
+    with RunWriter(dst, codec=codec, metadata=meta, attachments=att, capture=True) as w:
+        for f in rec.frames:
+            w.frame(f.log_time_ns, f.arbitration_id, f.data)
+        for t, ev in rec.events:
+            w.event(t, **ev)
+    return dst
 
 
 def _timed(fn):
@@ -64,6 +89,8 @@ def main() -> int:
     g.add_argument("--recording")
     g.add_argument("--realtime", type=float, metavar="SECONDS")
     g.add_argument("--sim", type=float, metavar="SECONDS")
+    ap.add_argument("--capture", action="store_true", help="with --sim: re-record it as a realtime run records")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="profile override")
     args = ap.parse_args()
     print(f"load average before: {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as d:

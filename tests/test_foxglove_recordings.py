@@ -124,6 +124,12 @@ def test_a_killed_realtime_run_recovered_passes_the_doctor(tmp_path):
     _assert_valid(rr.recovered)
     rec = read_recording(rr.recovered)
     assert len(rec.frames) > 1000 and rec.topics.get(RAW_TOPIC, 0) > 0
+    again = tmp_path / "again.mcap"  # `bench recover` also writes the judged ticks
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "recover", str(rr.recovered), "-o", str(again)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    _assert_valid(again)
+    assert read_recording(again).topics.get(LOOP_TOPIC, 0) > 100
 
 
 def test_a_can_logger_capture_passes_the_doctor(tmp_path):

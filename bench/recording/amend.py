@@ -21,9 +21,10 @@ from bench.errors import RecordingError
 from bench.recording.writer import METRICS_TOPIC, _finite_or_none
 
 
-def add_metrics(path: str | Path, metrics: Mapping[str, Any], *,
+def add_metrics(path: str | Path, metrics: Mapping[str, Any] | None, *,
                 more: Callable[[Writer], Any] | None = None, replace_topics: Collection[str] = ()) -> None:
-    """Rewrite ``path`` with ``metrics`` on its ``/metrics`` topic (replacing the file atomically).
+    """Rewrite ``path`` with ``metrics`` on its ``/metrics`` topic (replacing the file atomically;
+    None: no metrics message).
 
     ``more``: called with the new file's writer after the copy, to write more topics (the loop topics,
     :mod:`bench.recording.loop_topics`); ``replace_topics``: topics not copied (what ``more`` writes
@@ -60,8 +61,9 @@ def add_metrics(path: str | Path, metrics: Mapping[str, Any], *,
                     w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
             if metrics_ch is None:
                 raise RecordingError(f"{src}: no {METRICS_TOPIC} channel; not a bench recording")
-            text = json.dumps(_finite_or_none(dict(metrics)), separators=(",", ":"), allow_nan=False)
-            w.add_message(metrics_ch, last_t, text.encode(), last_t, seq + 1)
+            if metrics is not None:
+                text = json.dumps(_finite_or_none(dict(metrics)), separators=(",", ":"), allow_nan=False)
+                w.add_message(metrics_ch, last_t, text.encode(), last_t, seq + 1)
             if more is not None:
                 more(w)
             w.finish()

@@ -11,7 +11,7 @@ this writes them back into the recording, decimated to a rate Foxglove plots:
   decimation, and every message is one real tick (all its fields from the same tick), not an average;
 - at most ``max_rate_hz`` messages per second of run (two per bucket), and at most ``max_messages``
   per recording whatever the run's length (longer runs get longer buckets), so the write cost of a run
-  of any length is bounded (about 8 us a message on a loaded 2-vCPU host; see the README).
+  of any length is bounded (8-15 us a message on a loaded 2-vCPU host; see the README).
 
 The writer takes the series chunk by chunk (:meth:`LoopTopicWriter.write`, the bucket that straddles a
 chunk boundary carried over) and :meth:`LoopTopicWriter.finish` writes the last, partial bucket;
@@ -31,8 +31,9 @@ import numpy as np
 LOOP_TOPIC = "/loop/tick"
 #: at most this many messages per second of run (min and max of each bucket: two per bucket)
 DEFAULT_MAX_RATE_HZ = 1000.0
-#: at most this many messages per recording (a 10-minute run at 1 kHz would be 600,000)
-DEFAULT_MAX_MESSAGES = 300_000
+#: at most this many messages per recording: runs up to 150 s get 1 kHz, a 10-minute run 250 Hz
+#: (600,000 messages at 1 kHz would take ~5-9 s to write at the end of the run, see the README)
+DEFAULT_MAX_MESSAGES = 150_000
 
 LOOP_SCHEMA = {
     "title": "sea_bench.LoopTick",

@@ -321,13 +321,14 @@ def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,
     return report
 
 
-def judge_and_amend(path: str | Path, *, png: str | Path | None = None) -> Report:
-    """Judge a finished recording, then rewrite it with the report in ``/metrics`` and the judged
-    ticks as ``/loop/tick`` (a bus run: its recording is finished first, judged after)."""
+def judge_and_amend(path: str | Path, *, png: str | Path | None = None, with_metrics: bool = True) -> Report:
+    """Judge a finished recording, then rewrite it with the report in ``/metrics`` (unless not
+    ``with_metrics``: a recovered recording) and the judged ticks as ``/loop/tick`` (a bus run: its
+    recording is finished first, judged after)."""
     rec = stream_recording(path)
     report, series, profile = _judge(rec, png, None)
-    add_metrics(path, report.as_dict(), more=lambda w: write_run_loop_topics(w, rec, series, profile),
-                replace_topics=(LOOP_TOPIC,))
+    add_metrics(path, report.as_dict() if with_metrics else None,
+                more=lambda w: write_run_loop_topics(w, rec, series, profile), replace_topics=(LOOP_TOPIC,))
     return report
 
 
