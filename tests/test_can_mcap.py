@@ -19,6 +19,7 @@ import can
 import pytest
 
 from bench.recording import read_recording
+from bench.recording.doctor import foxglove_problems, mcap_problems
 from bench.transport import host_local_channel, open_bus, resolve_bus_config
 
 pytestmark = pytest.mark.slow
@@ -67,6 +68,7 @@ def test_can_logger_writes_an_mcap_with_every_frame_of_the_run(run_and_capture):
     rec = read_recording(capture)
     assert rec.topics.get("/can/raw") == len(heard)
     assert not any(t.startswith("/can/") and t not in ("/can/raw",) for t in rec.topics)  # no DBC: raw only
+    assert mcap_problems(capture) == [] and foxglove_problems(capture) == []  # mcap doctor; Foxglove plots it
 
 
 def test_can_logger_with_a_dbc_also_writes_decoded_topics(tmp_path):
@@ -82,6 +84,7 @@ def test_can_logger_with_a_dbc_also_writes_decoded_topics(tmp_path):
         _stop(logger)
     rec = read_recording(out)
     assert rec.topics.get("/can/EncoderFeedback", 0) > 100 and rec.topics.get("/can/TorqueSetpoint", 0) > 10
+    assert mcap_problems(out) == [] and foxglove_problems(out) == []
     assert "sea_bench.dbc" in rec.attachments
 
 

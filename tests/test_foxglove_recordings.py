@@ -1,5 +1,6 @@
 """Recordings Foxglove can open and plot (issue 9, item 6), checked with real runs: a realtime run, a
-killed and recovered one, a ``can.logger`` capture (real processes on the host-local bus).
+killed and recovered one (real processes on the host-local bus; the ``can.logger`` captures are
+checked in tests/test_can_mcap.py).
 
 Each file must pass the ``mcap doctor``-style checks (bench/recording/doctor.py: every CRC, the
 summary, the indexes, the statistics) and every topic but the binary ``/can/capture`` must be one
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import binascii
 import json
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -32,7 +32,7 @@ from bench.recording.recover import recover
 from bench.recording.writer import CAPTURE_SCHEMA_ENCODING, CAPTURE_TOPIC, RAW_TOPIC
 from bench.report.judge import first_tick_ns, judge_and_amend, recording_codec, recording_series
 from bench.runner.run import RunOptions, run_on_bus
-from bench.transport import host_local_channel, resolve_bus_config
+from bench.transport import resolve_bus_config
 from test_loop_topics import _reference
 
 pytestmark = pytest.mark.slow
@@ -129,29 +129,13 @@ def test_a_killed_realtime_run_recovered_passes_the_doctor(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     _assert_valid(again)
-    assert read_recording(again).topics.get(LOOP_TOPIC, 0) > 100
+    rec = stream_recording(again)
+    series = recording_series(rec, prof, recording_codec(rec))
+    ticks = _reference(series, bucket_ticks(prof.controller.rate_hz, n_ticks=prof.n_ticks))
+    assert len(ticks) > 10 and sum(1 for _ in _messages(again, LOOP_TOPIC)) == len(ticks)
 
 
-def test_a_can_logger_capture_passes_the_doctor(tmp_path):
-    group, _port = host_local_channel()
-    cfg = resolve_bus_config("udp_multicast", group)
-    out = tmp_path / "capture.mcap"
-    cmd = cfg.listen_command().split()
-    logger = subprocess.Popen([sys.executable, *cmd[1:], "-f", str(out), "--dbc=shipped"], stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
-    line = logger.stdout.readline()  # printed once the bus is open
-    assert "Connected to" in line, line + logger.stdout.read()
-    try:
-        p = subprocess.run([sys.executable, "-m", "bench.cli", "run", "step", "--mode", "lockstep", "--set",
-                            "duration_s=0.1", "-i", "udp_multicast", "-c", group, "-o", str(tmp_path / "r.mcap")],
-                           capture_output=True, text=True, timeout=300)
-        assert p.returncode in (0, 1), p.stderr
-    finally:
-        logger.send_signal(signal.SIGINT)
-        logger.communicate(timeout=30)
-    _assert_valid(out)
-    topics = read_recording(out).topics
-    assert topics.get(RAW_TOPIC, 0) > 100 and topics.get("/can/EncoderFeedback", 0) > 100
+# the can.logger captures (raw only, and with the DBC's decoded topics): tests/test_can_mcap.py
 
 
 # ------------------------------------------------------------------ recordings in the old form (hex)
