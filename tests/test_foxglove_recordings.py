@@ -108,6 +108,26 @@ def test_the_loop_topic_holds_the_decimated_judged_ticks_of_the_run(realtime):
     assert sum(1 for _ in _messages(out, LOOP_TOPIC)) == len(ticks)
 
 
+def test_a_lockstep_runs_loop_topic_spans_the_run_on_the_recordings_clock(tmp_path):
+    """Lockstep ticks at its own pace (slower than the clock): the topic's last tick lands near the
+    log time of that tick's encoder frame (not at tick time, which would end it early)."""
+    prof = load_profile("sine", ["duration_s=0.5"])
+    out = tmp_path / "ls.mcap"
+    outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="lockstep"))
+    assert outcome.aborted is None, outcome.aborted
+    judge_and_amend(out)
+    _assert_valid(out)
+    rec = stream_recording(out)
+    codec = recording_codec(rec)
+    series = recording_series(rec, prof, codec)
+    t0, last_seq = first_tick_ns(rec, series), (series.tick0 + len(series.t_s) - 1) & 0xFFFF
+    t_last = max(f.log_time_ns for f in rec.frames if f.log_time_ns > t0
+                 and codec.identify(f.arbitration_id)[0] == "EncoderFeedback"
+                 and codec.decode(f.arbitration_id, f.data).signals["Seq"] == last_seq)
+    loop_last = max(msg.log_time for _s, _c, msg in _messages(out, LOOP_TOPIC))
+    assert abs((loop_last - t0) - (t_last - t0)) <= 0.1 * (t_last - t0)
+
+
 def test_a_killed_realtime_run_recovered_passes_the_doctor(tmp_path):
     from bench.runner.fault_matrix import SCENARIOS
     from bench.runner.fault_matrix.runs import profile_yaml, run_bench_kill
