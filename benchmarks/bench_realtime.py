@@ -9,11 +9,13 @@ Default: side by side in one run, on the host-local bus (or -i/-c):
   3. ``--runs`` (default 5) realtime ``bench run`` of step and of sine (``--duration`` 3 s each):
      median deadline_miss_pct, latency p50/p99, bench CPU, verdicts; with ``--compare-sequencers``
      interleaved with runs in which the bench sends the setpoints and records (``sequencer="bench"``);
-  4. lockstep ticks per second.
+  4. lockstep ticks per second of step and sine, beside the floor: the minimal two-process lockstep
+     ping-pong on the same bus (blocking ``recv``), without and with a third node receiving every frame.
 
     python benchmarks/bench_realtime.py [--runs 5] [--duration 3] [--compare-sequencers] [-i IF -c CH]
     python benchmarks/bench_realtime.py --discrimination [--n 10]   # PASS/FAIL/INVALID per profile
     python benchmarks/bench_realtime.py --soak 600                   # RSS, misses per minute, stalls
+    python benchmarks/bench_realtime.py --lockstep                   # lockstep rate beside its floor
     python benchmarks/bench_realtime.py --costs                      # CPU per tick of each process's work
 """
 
@@ -128,6 +130,72 @@ def reference_loop(seconds: float = 3.0, rate_hz: float = 5000.0, interface=None
     return miss, pct(0.5), pct(0.99)
 
 
+def _ref_listener(cfg, stop, q) -> None:
+    """A passive third node that receives every frame (the bench recording a lockstep run)."""
+    n = 0
+    with open_bus(cfg) as bus:
+        q.put("ready")
+        while not stop.is_set():
+            if bus.recv(0.01) is not None:
+                n += 1
+    q.put(n)
+
+
+def _ref_lockstep_plant(cfg, ticks: int, q) -> None:
+    with open_bus(cfg) as bus:
+        for _ in range(50):  # until the driver answers: it has joined the group
+            bus.send(0x100, (2**32 - 1).to_bytes(4, "little") + bytes(4))
+            fr = bus.recv(0.02)
+            if fr is not None and fr.arbitration_id == 0x101:
+                break
+        t0 = time.perf_counter()
+        for n in range(ticks):
+            bus.send(0x100, n.to_bytes(4, "little") + bytes(4))
+            while True:  # blocking until the answer to this tick
+                fr = bus.recv(1.0)
+                if fr is None:
+                    q.put(float("nan"))
+                    return
+                if fr.arbitration_id == 0x101 and int.from_bytes(fr.data[:4], "little") == n:
+                    break
+        q.put(ticks / (time.perf_counter() - t0))
+
+
+def reference_lockstep(ticks: int = 20000, interface=None, channel=None, listener: bool = False) -> float:
+    """The lockstep floor: ticks per second of the minimal two-process ping-pong on the same kind of bus
+    (a plant sends tick n, a driver answers it, the plant waits for the answer, both blocking in ``recv``),
+    optionally with a passive third node receiving every frame, as the bench does when it records."""
+    cfg = resolve_bus_config(interface, channel)
+    stop = mp.Event()
+    q, lq = mp.Queue(), mp.Queue()
+    procs = [mp.Process(target=_ref_driver, args=(cfg, stop))]
+    if listener:
+        procs.append(mp.Process(target=_ref_listener, args=(cfg, stop, lq)))
+    for pr in procs:
+        pr.start()
+    if listener:
+        lq.get()
+    plant = mp.Process(target=_ref_lockstep_plant, args=(cfg, ticks, q))
+    plant.start()
+    rate = q.get()
+    plant.join()
+    stop.set()
+    for pr in procs:
+        pr.join()
+    return rate
+
+
+def lockstep_figures(args, tmp: Path) -> None:
+    """The bench's lockstep rate beside the floor that bounds it, measured one after the other."""
+    for listener in (False, True):
+        rate = reference_lockstep(interface=args.interface, channel=args.channel, listener=listener)
+        print(f"reference lockstep ping-pong ({'with' if listener else 'without'} a third node receiving "
+              f"every frame): {rate:.0f} ticks/s")
+    for name in ("step", "sine"):
+        o = _run(name, [], tmp / f"lockstep-{name}.mcap", args.interface, args.channel, mode="lockstep")
+        print(f"lockstep {name}: {o.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s ({o.verdict})")
+
+
 def _run(name: str, overrides, out: Path, interface, channel, mode="realtime", sequencer="rig"):
     prof = load_profile(name, overrides)
     return run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode,
@@ -161,8 +229,7 @@ def side_by_side(args, tmp: Path) -> None:
                   f"median deadline_miss_pct {med:.2f}; "
                   + "; ".join(f"{r[0]:.2f} % p50 {r[1] or float('nan'):.0f} p99 {r[2] or float('nan'):.0f} us "
                               f"stalls {r[3]} bench CPU {r[5] or float('nan'):.1f} % {r[4]}" for r in rs))
-    o = _run("sine", [], tmp / "lockstep.mcap", args.interface, args.channel, mode="lockstep")
-    print(f"lockstep sine: {o.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s")
+    lockstep_figures(args, tmp)
     print(f"# loadavg after {open('/proc/loadavg').read().split()[:3]}")
 
 
@@ -174,11 +241,19 @@ def discrimination(args, tmp: Path) -> None:
         eps = load_profile(name).controller.eps_inv
         for label, over in (("shipped", []), ("1/eps halved", [f"controller.eps_inv={eps / 2!r}"])):
             counts = dict.fromkeys(("PASS", "FAIL", "INVALID", "ABORTED"), 0)
+            why: list[str] = []
             for i in range(args.n):
-                counts[_run(name, over, tmp / f"d-{name}-{i}.mcap", args.interface, args.channel).verdict] += 1
-                (tmp / f"d-{name}-{i}.mcap").unlink(missing_ok=True)
+                path = tmp / f"d-{name}-{label[0]}-{i}.mcap"
+                o = _run(name, over, path, args.interface, args.channel)
+                counts[o.verdict] += 1
+                if o.verdict == "ABORTED":  # kept, with its reason: an abort is never the host's doing
+                    why.append(f"  ABORTED {path}: {o.aborted}")
+                else:
+                    path.unlink(missing_ok=True)
             print(f"{name:14s} {label:12s} {counts['PASS']:4d} {counts['FAIL']:4d} {counts['INVALID']:7d} "
                   f"{counts['ABORTED']:7d}")
+            for line in why:
+                print(line)
 
 
 def _rss_mb() -> float:
@@ -344,12 +419,15 @@ def main() -> None:
     ap.add_argument("--profiles", default=",".join(p for p in SHIPPED if p in list_profiles()))
     ap.add_argument("--soak", type=float, default=None, metavar="SECONDS")
     ap.add_argument("--costs", action="store_true", help="CPU per tick of each process's work")
+    ap.add_argument("--lockstep", action="store_true", help="lockstep ticks/s beside the ping-pong floor")
     ap.add_argument("-i", "--interface")
     ap.add_argument("-c", "--channel")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-rt-"))
     if args.costs:
         costs(args)
+    elif args.lockstep:
+        lockstep_figures(args, tmp)
     elif args.discrimination:
         discrimination(args, tmp)
     elif args.soak:

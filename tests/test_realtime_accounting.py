@@ -269,3 +269,46 @@ def test_a_watchdog_trip_is_put_down_to_a_stall_only_of_a_process_that_feeds_it(
         assert process in reason and code in reason and "not a driver fault" in reason
     short = RigTime(stalls=[Stall(process, 100.0 - 0.5 * timeout, 0.2 * timeout)], t_profile_mono=99.0)
     assert stall_behind_abort(f"driver faulted during the run: {code}", session, short, prof) is None
+
+
+def _abort_reason(code: str, stalls, *, rig_sequenced: bool = False):
+    from types import SimpleNamespace
+
+    from bench.runner.rigtime import RigTime, stall_behind_abort
+
+    prof = load_profile("step")  # encoder watchdog 20 ms, setpoint 50 ms
+    session = SimpleNamespace(driver_fault=(100.0, code), capture_imported=rig_sequenced)
+    return stall_behind_abort(f"driver faulted during the run: {code}", session,
+                              RigTime(stalls=list(stalls), t_profile_mono=99.0), prof)
+
+
+@pytest.mark.parametrize("process, explained", [("plant-emulator", True), ("bench", False)])
+def test_when_the_rig_sends_the_setpoints_its_stall_explains_a_setpoint_timeout(process, explained):
+    from bench.procutil import Stall
+
+    reason = _abort_reason("SETPOINT_TIMEOUT", [Stall(process, 100.0 - 0.07, 0.06)], rig_sequenced=True)
+    assert (reason is not None) == explained
+
+
+def test_back_to_back_stalls_of_the_plant_and_the_driver_explain_an_encoder_timeout_together():
+    from bench.procutil import Stall
+
+    # 7 ms of the plant, then 6 ms of the driver: 13 of the watchdog's 20 ms; neither alone is half of it
+    pair = [Stall("plant-emulator", 99.95, 0.007), Stall("motor-driver", 99.958, 0.006)]
+    reason = _abort_reason("ENCODER_TIMEOUT", pair)
+    assert reason is not None and "plant-emulator" in reason and "motor-driver" in reason and "13.0 ms" in reason
+    for one in pair:
+        assert _abort_reason("ENCODER_TIMEOUT", [one]) is None
+    # the same two stalls 60 ms apart never starved the driver for one timeout
+    apart = [Stall("plant-emulator", 99.90, 0.007), Stall("motor-driver", 99.96, 0.006)]
+    assert _abort_reason("ENCODER_TIMEOUT", apart) is None
+
+
+def test_overlapping_stalls_are_counted_once():
+    from bench.procutil import Stall
+    from bench.runner.rigtime import densest_span
+
+    # both processes descheduled together (the whole VM): 8 ms, not 16
+    both = [Stall("plant-emulator", 99.95, 0.008), Stall("motor-driver", 99.95, 0.008)]
+    assert densest_span(both, 0.02, 99.8, 100.0)[1] == pytest.approx(0.008)
+    assert _abort_reason("ENCODER_TIMEOUT", both) is None

@@ -24,10 +24,12 @@ from bench.report.judge import INVALID_EVENT, MISSES_EVENT, STALL_EVENT, describ
 __all__ = ["INVALID_EVENT", "RigTime", "collect", "stall_behind_abort"]
 
 #: driver faults a stall of the rig can cause (a watchdog): the profile timeout behind each, and the
-#: processes whose stall starves it (the sender of the watched stream, or the driver itself)
+#: processes whose stall starves it (the sender of the watched stream, or the driver itself); the
+#: setpoints' sender is the plant emulator when the rig ran the sequence, else the bench
 WATCHDOG_FAULTS = {"ENCODER_TIMEOUT": ("encoder_s", ("plant-emulator", "motor-driver")),
                    "SETPOINT_TIMEOUT": ("setpoint_s", ("bench", "motor-driver"))}
-#: a stall explains a watchdog trip when it lasted at least this share of the watchdog's timeout
+#: stalls explain a watchdog trip when, together, they cover at least this share of one timeout's span
+#: before the trip (a plant stall followed by a driver stall starves the driver as one stall would)
 EXPLAINS_SHARE = 0.5
 
 
@@ -90,25 +92,65 @@ def collect(plant_stats: Path, driver_stats: Path, session: Any, writer: RunWrit
     return rig
 
 
+def _watched(code: str, session: Any) -> tuple[str, tuple[str, ...]] | None:
+    """The profile timeout behind watchdog ``code`` and the processes that feed it in this run."""
+    watched = WATCHDOG_FAULTS.get(code)
+    if watched is None:
+        return None
+    key, processes = watched
+    if code == "SETPOINT_TIMEOUT" and getattr(session, "capture_imported", False):
+        processes = tuple("plant-emulator" if p == "bench" else p for p in processes)
+    return key, processes
+
+
+def densest_span(stalls: list[Stall], span_s: float, lo: float, hi: float) -> tuple[float, float]:
+    """The start and the stalled time of the ``span_s`` long interval within ``[lo, hi]`` that the
+    union of ``stalls`` covers most (overlapping stalls counted once)."""
+    ivs = sorted((max(st.t_mono_s, lo), min(st.t_mono_s + st.duration_s, hi)) for st in stalls)
+    merged: list[list[float]] = []
+    for a, b in ivs:
+        if b <= a:
+            continue
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    best = (lo, 0.0)
+    # the covered time is piecewise linear in the interval's start: its maximum is where an edge of
+    # the interval meets an edge of a stall
+    for start in [a for a, _ in merged] + [b - span_s for _, b in merged]:
+        start = min(max(start, lo), max(lo, hi - span_s))
+        covered = sum(max(0.0, min(b, start + span_s) - max(a, start)) for a, b in merged)
+        if covered > best[1]:
+            best = (start, covered)
+    return best
+
+
 def stall_behind_abort(aborted: str, session: Any, rig: RigTime, profile: Profile) -> str | None:
     """Why a run that ended with a driver watchdog fault is INVALID rather than a driver fault: the
-    stall of the rig that tripped it (None when no stall explains it, or the profile injects faults)."""
+    stalls of the rig that tripped it (None when none explain it, or the profile injects faults)."""
     if profile.faults or session is None or session.driver_fault is None:
         return None
     t_fault, code = session.driver_fault
-    watched = WATCHDOG_FAULTS.get(code)
+    watched = _watched(code, session)
     if watched is None or code not in aborted:
         return None
     key, processes = watched
     timeout = float(getattr(profile.timeouts, key))
     # the fault is heard by the bench up to a heartbeat period (20 ms) after the watchdog tripped
-    window = (t_fault - timeout - 0.1, t_fault)
-    cands = [st for st in rig.stalls if st.process in processes and st.duration_s >= EXPLAINS_SHARE * timeout
-             and st.t_mono_s <= window[1] and st.t_mono_s + st.duration_s >= window[0]]
-    if not cands:
+    lo, hi = t_fault - timeout - 0.1, t_fault
+    cands = [st for st in rig.stalls if st.process in processes
+             and st.t_mono_s <= hi and st.t_mono_s + st.duration_s >= lo]
+    start, covered = densest_span(cands, timeout, lo, hi)
+    if covered < EXPLAINS_SHARE * timeout:
         return None
-    worst = max(cands, key=lambda st: st.duration_s)
+    inside = [st for st in cands if st.t_mono_s < start + timeout and st.t_mono_s + st.duration_s > start]
+    worst = max(inside, key=lambda st: st.duration_s)
     t0 = rig.t_profile_mono if rig.t_profile_mono is not None else worst.t_mono_s
     desc = describe_stall({"process": worst.process, "duration_s": worst.duration_s, "t_run_s": worst.t_mono_s - t0})
+    if len(inside) > 1:
+        desc += (f" (with {len(inside) - 1} more stall{'s' * (len(inside) > 2)} of "
+                 f"{', '.join(sorted({st.process for st in inside}))}: {1e3 * covered:.1f} ms stalled in "
+                 f"{1e3 * timeout:g} ms)")
     return (f"the rig stalled: {desc}, which tripped the driver's {code} watchdog ({1e3 * timeout:g} ms); "
             f"not a driver fault")
