@@ -312,3 +312,20 @@ def test_overlapping_stalls_are_counted_once():
     both = [Stall("plant-emulator", 99.95, 0.008), Stall("motor-driver", 99.95, 0.008)]
     assert densest_span(both, 0.02, 99.8, 100.0)[1] == pytest.approx(0.008)
     assert _abort_reason("ENCODER_TIMEOUT", both) is None
+
+
+def test_a_rig_that_fell_behind_real_time_makes_the_run_invalid_naming_its_worst_stall():
+    from types import SimpleNamespace
+
+    from bench.procutil import Stall
+    from bench.runner.rigtime import RigTime, stall_behind_abort
+
+    prof = load_profile("hold_push")  # 4 s, 5 kHz
+    rig = RigTime(stalls=[Stall("plant-emulator", 101.0, 0.004), Stall("plant-emulator", 102.0, 0.031),
+                          Stall("motor-driver", 103.0, 0.05)], t_profile_mono=100.0)
+    behind = SimpleNamespace(driver_fault=None, rig_behind=(18722, 20000, 8.0))
+    reason = stall_behind_abort("the plant emulator ran 18722 of 20000 ticks in 8.0 s", behind, rig, prof)
+    assert reason is not None and "fell behind real time" in reason and "2 plant stalls" in reason
+    assert "31.0 ms" in reason and "t = 2.000 s" in reason  # the plant's worst, not the driver's
+    on_time = SimpleNamespace(driver_fault=None, rig_behind=None)  # another abort: not the rig's doing
+    assert stall_behind_abort("motor-driver exited with code 1", on_time, rig, prof) is None

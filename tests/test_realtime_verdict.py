@@ -82,7 +82,7 @@ def test_watchdog_tripped_by_a_rig_stall_is_invalid_not_a_driver_fault(tmp_path)
     frozen: list[int] = []
 
     def hook(frac: float, pids: dict[str, int]) -> None:
-        if frac > 0.1 and not frozen:
+        if frac > 0.02 and not frozen:  # early: on a loaded host the run may not last long
             pid = pids["plant-emulator"]
             frozen.append(pid)
             os.kill(pid, signal.SIGSTOP)

@@ -41,8 +41,12 @@ def test_the_rig_records_every_tick_and_sends_the_profiles_setpoints_in_step_wit
     assert states[:2] == ["DISABLED", "ENABLED"]  # each change once, in order (the import and the live
     assert all(a != b for a, b in zip(states, states[1:]))  # watch of the stop do not both write it)
     assert ("FAULT", "ENABLED") not in set(zip(states, states[1:]))  # a latched fault never re-enables
-    if completed:
-        assert states[-1] == "DISABLED"
+    if completed:  # the rig recorded the driver's answer to the stop (the bench waited for it to)
+        faults = [ev["fault"] for _t, ev in rec.events if ev.get("kind") == "driver_state" and ev["state"] == "FAULT"]
+        # or, on a host that stalled the rig, a watchdog trip after the profile's end (never a fault of its own)
+        assert states[-1] == "DISABLED" or (outcome.verdict == "INVALID" and faults
+                                            and set(faults) <= {"ENCODER_TIMEOUT", "SETPOINT_TIMEOUT"})
+        assert "rig_capture_behind" not in kinds
     # setpoint k (k >= 1) was sent by the plant just before the encoder frame of tick k*m
     m = prof.setpoint_decimation
     tick0 = enc[0]

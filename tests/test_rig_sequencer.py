@@ -174,3 +174,51 @@ def test_a_file_that_is_not_a_capture_is_refused_by_name(tmp_path, bad):
     p.write_bytes(bad)
     with pytest.raises(RecordingError, match="x.capture"):
         list(iter_blocks(p))
+
+
+def _commit_forever(path: str, ready, stop) -> None:
+    """A plant's capture: frames added and the header rewritten every 20 us (a plant ticks every
+    200 us), the file growing."""
+    import time
+
+    cap = RigCaptureWriter(Path(path), loop_ids=frozenset({0x100}), size_hint=1 << 16)
+    ready.set()
+    tick = 0
+    while not stop.is_set():
+        t_next = time.perf_counter() + 20e-6
+        while time.perf_counter() < t_next:  # paced like a loop, not parked
+            pass
+        for _ in range(6):
+            cap.add(1.0, 0x100, b"\x55" * 8)
+        tick += 1
+        cap.tick, cap.loop_ns, cap.done_ns, cap.driver_hb = tick, 1000 * tick, 1000 * tick, tick.to_bytes(8, "little")
+        cap.commit()
+    cap.close()
+
+
+def test_the_bench_never_reads_a_header_the_plant_is_rewriting(tmp_path):
+    """The bench polls the header while the plant commits every tick: each read is one commit's
+    fields (a read that saw a zeroed or half-written header once ended a run as "wrote no capture")."""
+    import multiprocessing as mp
+
+    path = tmp_path / "live.capture"
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    writer = ctx.Process(target=_commit_forever, args=(str(path), ready, stop))
+    writer.start()
+    try:
+        assert ready.wait(60)
+        torn, last_end, reads, st = [], 0, 0, None
+        while reads < 100_000 or last_end < (1 << 20):  # and past a few growths of the file
+            # a header the plant is in the middle of rewriting gives the last one read
+            st = read_status(path, st)
+            reads += 1
+            if (st is None or round(st.loop_mono_s * 1e9) != 1000 * st.tick or round(st.done_mono_s * 1e9) != 1000 * st.tick
+                    or st.driver_heartbeat != st.tick.to_bytes(8, "little") or st.end < last_end):
+                torn.append(st)
+            else:
+                last_end = st.end
+    finally:
+        stop.set()
+        writer.join(30)
+    assert not torn, f"{len(torn)} of {reads} reads torn, e.g. {torn[:2]}"

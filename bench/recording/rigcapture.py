@@ -10,7 +10,8 @@ File layout (little endian), written through a shared memory map so that what th
 the file even if the plant is killed (at most the frames of the tick in progress are not committed);
 the file lives in RAM (``/dev/shm``, see :func:`rig_capture_path`):
 
-- header (:data:`HEADER`): magic, the committed end offset, the open block's offset, the plant's last
+- header (:data:`HEADER`): magic, a sequence number (odd while the plant rewrites the header: the
+  reader retries, see :func:`read_status`), the committed end offset, the open block's offset, the plant's last
   loop instant and the last driver heartbeat it heard (``time.monotonic_ns()``), the offset from the
   monotonic to the wall clock, that heartbeat's payload, the emulated tick count and flags
   (:data:`FLAG_STARTED`: setpoint 0 seen; :data:`FLAG_DONE`: the profile ran to its end), and the
@@ -39,10 +40,16 @@ from pathlib import Path
 from bench.errors import RecordingError
 from bench.recording.writer import CAPTURE_HEAD, pack_capture, unpack_capture
 
-MAGIC = b"SEARIG1\0"
-#: magic, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns, heartbeat, tick, flags,
-#: the loop instant of the tick that ended the profile (0 until then)
-HEADER = struct.Struct("<8sQQqqq8sIIq")
+MAGIC = b"SEARIG2\0"
+#: magic, sequence number, end, block offset, last loop ns, driver heartbeat ns, wall - monotonic ns,
+#: heartbeat, tick, flags, the loop instant of the tick that ended the profile (0 until then)
+HEADER = struct.Struct("<8sQQQqqq8sIIq")
+_SEQ = struct.Struct("<Q")
+_SEQ_AT = 8
+_BODY = struct.Struct("<" + HEADER.format[4:])  # the header after magic and sequence number
+_BODY_AT = _SEQ_AT + _SEQ.size
+#: how long read_status retries a torn header (the plant rewrites it in ~1 us, unless descheduled)
+READ_RETRY_S = 0.002
 BLOCK = struct.Struct("<IIqq")  # frames, payload bytes, first log time, last log time
 _FRAME = CAPTURE_HEAD  # a frame as in a /can/capture payload
 FLAG_STARTED = 1
@@ -95,7 +102,9 @@ class RigCaptureWriter:
         self.tick = 0
         self.flags = 0
         self.done_ns = 0
+        self._seq = 0
         self.commit()
+        self._mm[:len(MAGIC)] = MAGIC  # last: a reader sees no header until its fields are written
 
     def add(self, mono_s: float, arbitration_id: int, data: bytes) -> None:
         """One frame heard or sent at ``mono_s`` (``time.monotonic()`` seconds)."""
@@ -125,8 +134,10 @@ class RigCaptureWriter:
 
     def _close_block(self) -> None:
         if self._block >= 0:
-            BLOCK.pack_into(self._mm, self._block, self._nframes, self._end - self._block - BLOCK.size,
-                            self._first, self._last)
+            # bytes packed first, then copied in: a block header is never zeroed in place (a plant killed
+            # here leaves the old or the new one)
+            self._mm[self._block:self._block + BLOCK.size] = BLOCK.pack(
+                self._nframes, self._end - self._block - BLOCK.size, self._first, self._last)
 
     def _grow(self, need: int) -> None:
         self._size = max(need, self._size * 2, self._size + _GROW)
@@ -134,10 +145,20 @@ class RigCaptureWriter:
         self._mm.resize(self._size)
 
     def commit(self) -> None:
-        """Make everything added so far, and the status fields, visible in the file."""
+        """Make everything added so far, and the status fields, visible in the file.
+
+        The header is rewritten under a sequence lock: the number is odd while the fields change, and
+        every write is a copy of bytes packed beforehand (``struct.pack_into`` zeroes its target before
+        it fills it in, so a reader of the shared map could see a zero magic or half-written fields).
+        The lock relies on stores becoming visible in program order (x86-64)."""
         self._close_block()
-        HEADER.pack_into(self._mm, 0, MAGIC, self._end, max(self._block, 0), self.loop_ns, self.driver_hb_ns,
-                         self._wall_offset_ns, self.driver_hb, self.tick, self.flags, self.done_ns)
+        mm, seq = self._mm, self._seq
+        body = _BODY.pack(self._end, max(self._block, 0), self.loop_ns, self.driver_hb_ns, self._wall_offset_ns,
+                          self.driver_hb, self.tick, self.flags, self.done_ns)
+        mm[_SEQ_AT:_BODY_AT] = _SEQ.pack(seq + 1)
+        mm[_BODY_AT:HEADER.size] = body
+        mm[_SEQ_AT:_BODY_AT] = _SEQ.pack(seq + 2)
+        self._seq = seq + 2
 
     def close(self) -> None:
         """Commit, shrink the file to what was written and close it."""
@@ -164,22 +185,38 @@ class RigStatus:
     done_mono_s: float
 
 
-def read_status(path: Path) -> RigStatus | None:
-    """The header of capture ``path`` (None while the plant has not created it)."""
+def read_status(path: Path, last: RigStatus | None = None) -> RigStatus | None:
+    """The header of capture ``path``: None while the plant has not created it, ``last`` (the caller's
+    previous status) while the plant is rewriting it. A torn read (the sequence number odd, or changed
+    while the header was read) is retried for up to :data:`READ_RETRY_S`; a plant descheduled in the
+    middle of its write leaves nothing new to know until it runs again (the caller's freeze watch sees
+    its loop instant stand still)."""
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read(HEADER.size)
+        fd = os.open(path, os.O_RDONLY)
     except FileNotFoundError:
         return None
-    if len(raw) < HEADER.size:
-        return None
-    magic, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags, done_ns = HEADER.unpack(raw)
-    if magic == b"\0" * 8:  # created, its header not written yet
-        return None
-    if magic != MAGIC:
-        raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
-    return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),
-                     bool(flags & FLAG_DONE), done_ns * 1e-9)
+    try:
+        give_up = None
+        while True:
+            raw = os.pread(fd, HEADER.size, 0)
+            if len(raw) < HEADER.size:
+                return None
+            magic, seq, end, _blk, loop_ns, hb_ns, offset, hb, tick, flags, done_ns = HEADER.unpack(raw)
+            if magic != MAGIC:
+                if magic == b"\0" * 8:  # created, its header not written yet
+                    return None
+                raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
+            if seq % 2 == 0 and os.pread(fd, _SEQ.size, _SEQ_AT) == raw[_SEQ_AT:_BODY_AT]:
+                return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),
+                                 bool(flags & FLAG_DONE), done_ns * 1e-9)
+            now = time.monotonic()
+            if give_up is None:
+                give_up = now + READ_RETRY_S
+            elif now > give_up:
+                return last
+            os.sched_yield()  # the plant may be waiting for this CPU to finish its write
+    finally:
+        os.close(fd)
 
 
 def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[int, int, int, bytes]]:
@@ -194,7 +231,7 @@ def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[in
         with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
             if data[:8] != MAGIC:
                 raise RecordingError(f"{path}: not a rig capture")
-            end = min(HEADER.unpack_from(data, 0)[1], size)
+            end = min(HEADER.unpack_from(data, 0)[2], size)
             i = HEADER.size
             while i + BLOCK.size <= end:
                 n, nbytes, first, last = BLOCK.unpack_from(data, i)

@@ -79,6 +79,8 @@ class BenchNode:
         self.t_stream_end_mono: float | None = None
         self.bench_stalls: list[Stall] = []  # setpoints sent more than a setpoint period late
         self.driver_fault: tuple[float, str] | None = None  # (time.monotonic(), code) first FAULT heard
+        #: (ticks run, ticks of the profile, seconds) when the rig ran the sequence and fell that far behind
+        self.rig_behind: tuple[int, int, float] | None = None
         #: False while the rig records the run (bench/runner/rigstream.py): frames heard are observed only
         self.record = True
         self.record_after_ns = 0  # frames logged before this were recorded by the rig

@@ -39,6 +39,10 @@ POLL_S = 0.01
 SETTLE_S = 0.05
 
 
+#: how long the bench waits for the plant to record the end of a run before stopping it
+CATCH_UP_S = 0.5
+
+
 def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
     """Whether the plant emulator sends the setpoints (see the module doc): realtime and lockstep runs
     with their own children and no faults; realtime runs watched ``--live`` keep the bench's stream."""
@@ -86,12 +90,13 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
     n_ticks = profile.n_ticks
     give_up = t0 + 1.5 * profile.duration_s + 2.0
     enabled = False
+    st = None
     while True:
         time.sleep(POLL_S)
         s._check_children()
         now = time.monotonic()
         try:
-            st = read_status(capture)
+            st = read_status(capture, st)
         except RecordingError as exc:
             raise RunError(str(exc)) from exc
         if st is None:
@@ -108,7 +113,8 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
             progress(min(1.0, st.tick / n_ticks))
         if st.done:
             break
-        if now > give_up:
+        if now > give_up:  # its clock slipped that far in stalls: the rig did not keep real time (INVALID)
+            s.rig_behind = (st.tick, n_ticks, now - t0)
             raise RunError(f"the plant emulator ran {st.tick} of {n_ticks} ticks in {now - t0:.1f} s")
     # the judged window ends where the plant ended the profile, not when the bench woke to see it
     s.t_stream_end_mono = st.done_mono_s if st.done_mono_s > t0 else time.monotonic()
@@ -133,6 +139,28 @@ def plant_stopped_recording(capture: Path, s: Any) -> bool:
     except RecordingError:
         return True
     return st is None or time.monotonic() - st.loop_mono_s > 0.05
+
+
+def wait_recorded(s: Any, capture: Path, t_mono: float, timeout_s: float = CATCH_UP_S) -> bool:
+    """Before the plant is stopped: wait until it has recorded what the bus carried up to ``t_mono``
+    (the bench has heard the driver's answer to the stop; the plant, the recorder, may not have taken it
+    off its socket yet: a loop tick that began after ``t_mono`` has). False, with a ``rig_capture_behind``
+    event in the recording, when the plant did not get there within ``timeout_s`` or is gone."""
+    until = time.monotonic() + timeout_s
+    st = None
+    while True:
+        try:
+            st = read_status(capture, st)
+        except RecordingError:
+            st = None
+        if st is not None and st.loop_mono_s > t_mono:
+            return True
+        child = s.children.get("plant-emulator")
+        if time.monotonic() > until or child is None or child.proc.poll() is not None:
+            s.writer.event(time.time_ns(), "rig_capture_behind", waited_s=timeout_s,
+                           reason="the plant emulator did not record the end of the run before it was stopped")
+            return False
+        time.sleep(POLL_S / 5)  # polls the plant's loop instant; bounded by timeout_s
 
 
 def import_capture(s: Any, capture: Path, t_run: list[int]) -> int:

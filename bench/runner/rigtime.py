@@ -126,10 +126,31 @@ def densest_span(stalls: list[Stall], span_s: float, lo: float, hi: float) -> tu
     return best
 
 
+def _fell_behind(behind: tuple[int, int, float], rig: RigTime, profile: Profile) -> str:
+    """The reason of a run the plant emulator could not finish in time: its clock slipped in stalls."""
+    ticks, n_ticks, elapsed_s = behind
+    lost_s = elapsed_s - ticks / profile.controller.rate_hz
+    plant = [st for st in rig.stalls if st.process == "plant-emulator"]
+    reason = (f"the rig fell behind real time: the plant emulator ran {ticks} of {n_ticks} ticks in "
+              f"{elapsed_s:.1f} s ({lost_s:.2f} s lost")
+    if plant:
+        worst = max(plant, key=lambda st: st.duration_s)
+        t0 = rig.t_profile_mono if rig.t_profile_mono is not None else worst.t_mono_s
+        reason += (f"; {len(plant)} plant stalls, worst: "
+                   + describe_stall({"process": worst.process, "duration_s": worst.duration_s,
+                                     "t_run_s": worst.t_mono_s - t0}))
+    return reason + ")"
+
+
 def stall_behind_abort(aborted: str, session: Any, rig: RigTime, profile: Profile) -> str | None:
-    """Why a run that ended with a driver watchdog fault is INVALID rather than a driver fault: the
-    stalls of the rig that tripped it (None when none explain it, or the profile injects faults)."""
-    if profile.faults or session is None or session.driver_fault is None:
+    """Why an aborted run is INVALID rather than a failure of the driver: the rig fell behind real time
+    (its sequence did not finish in time), or its stalls tripped a driver watchdog (None when neither
+    explains the abort, or the profile injects faults)."""
+    if profile.faults or session is None:
+        return None
+    if getattr(session, "rig_behind", None) is not None:
+        return _fell_behind(session.rig_behind, rig, profile)
+    if session.driver_fault is None:
         return None
     t_fault, code = session.driver_fault
     watched = _watched(code, session)

@@ -259,6 +259,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             _linger(s, LINGER_S)
         if pfaults is not None:
             pfaults.release_all()
+        if by_rig and s is not None and not s.record:  # the plant records: let it take the last frames
+            rigstream.wait_recorded(s, capture, time.monotonic())
         children.stop()
         if bus is not None:
             bus.close()
