@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from bench.cli_progress import progress_bar
+from bench.cli_study import DaskOpt
 from bench.cli_common import (
     EXIT_ABORTED,
     EXIT_FAIL,
@@ -68,19 +69,21 @@ def verdict_exit_code(verdict: str) -> int:
 @handle_errors
 def sim(profile: ProfileArg, set_: SetOpt = None, output: OutOpt = None, as_json: JsonOpt = False,
         png: PngOpt = None,
-        sweep: Annotated[list[str] | None, typer.Option("--sweep", help="KEY=V1,V2,... (repeatable; every combination, one vectorised batch, no recording)")] = None) -> None:
+        sweep: Annotated[list[str] | None, typer.Option("--sweep", help="KEY=V1,V2,... (repeatable; every combination through the vectorised batch, as `bench sweep`; no recording)")] = None,
+        dask: DaskOpt = None) -> None:
     """Run PROFILE offline (no bus: the same nodes and frames in one process), record and judge it."""
+    from bench.errors import ConfigError
     from bench.profiles import load_profile
     from bench.recording.metadata import default_output
     from bench.sim.offline import simulate
 
     prof = load_profile(profile, set_ or ())
     if sweep:
-        from bench.sim.sweep import run_sweep, sweep_rows, sweep_table
+        from bench.cli_study import grid_sweep
 
-        result = run_sweep(prof, sweep)
-        typer.echo(json.dumps(sweep_rows(result), indent=2) if as_json else sweep_table(result))
-        raise typer.Exit(EXIT_PASS if bool(result.passed.all()) else EXIT_FAIL)
+        raise typer.Exit(grid_sweep(prof, sweep, dask, as_json))
+    if dask is not None:
+        raise ConfigError("only with --sweep (a single run is not split over workers)", field="--dask")
     out = output or default_output(prof, "offline")
     raise typer.Exit(_emit_report(simulate(prof, out, png=png).report, out, as_json))
 

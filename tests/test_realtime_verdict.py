@@ -19,7 +19,7 @@ from bench.profiles import list_profiles, load_profile
 from bench.recording import read_recording
 from bench.report.judge import MISSES_EVENT, TIMING_EVENT, judge_recording
 from bench.runner.run import RunOptions, run_on_bus
-from bench.sim.sweep import run_sweep
+from bench.study.grid import make_grid, run_grid
 from bench.transport import resolve_bus_config
 
 VERDICTS = ("PASS", "FAIL", "INVALID")
@@ -108,6 +108,6 @@ def test_limits_hold_with_transport_delay_and_reject_a_mistuned_controller(name)
     runs, which tests/test_bus_runs.py shows equal to lockstep), and 1/eps halved fails them all."""
     prof = load_profile(name)
     eps = prof.controller.eps_inv
-    res = run_sweep(prof, [f"controller.eps_inv={eps!r},{eps / 2!r}", "controller.transport_delay_ticks=0,1,2"])
+    res = run_grid(prof, make_grid([f"controller.eps_inv={eps!r},{eps / 2!r}", "controller.transport_delay_ticks=0,1,2"]))
     passed = res.passed.reshape(2, 3).tolist()
     assert passed == [[True, True, True], [False, False, False]], passed

@@ -1,4 +1,5 @@
-"""`bench sweep --dask`: the chunks on a real LocalCluster of 2 worker processes (issue 10, item 4).
+"""`bench sweep --dask` and `bench sim --sweep --dask`: the chunks on a real LocalCluster of 2 worker
+processes (issue 10, item 4).
 
 The result must be the in-process batch's, bit for bit, also when a worker is killed while it is
 inside a chunk (seen through the chunk's start event on the scheduler, then SIGKILL of that process).
@@ -6,6 +7,7 @@ inside a chunk (seen through the chunk's start event on the scheduler, then SIGK
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -20,6 +22,7 @@ from bench.profiles import load_profile  # noqa: E402
 from bench.study.controllers import controller_profiles  # noqa: E402
 from bench.study.dask_exec import START_TOPIC, DaskExecutor, DaskTarget, dask_client  # noqa: E402
 from bench.study.design import make_design  # noqa: E402
+from bench.study.grid import make_grid, run_grid  # noqa: E402
 from bench.study.sweep import SweepReducer, run_study  # noqa: E402
 
 VARY = ["rig.k_nm_per_rad=pct(20)", "controller.transport_delay_ticks=uniform(0,2)", "rig.b_nms=normal(1.0,0.1)"]
@@ -108,3 +111,26 @@ def test_cli_sweep_on_a_local_cluster_prints_the_in_process_result():
     remote = CliRunner().invoke(app, [*args, "--dask", "local:2"])
     assert remote.exit_code == local.exit_code and local.exit_code in (0, 1), remote.output
     assert remote.stdout == local.stdout and '"runs": 12' in local.stdout
+
+
+def test_grid_on_dask_equals_the_in_process_grid_bit_for_bit(client):
+    """`bench sim --sweep` is a study: its grid runs through the same executor, one run per chunk here."""
+    p = load_profile("step", ["duration_s=0.1"])
+    d = make_grid(["controller.eps_inv=700,900,1100", "controller.transport_delay_ticks=0,2"])
+    local = run_grid(p, d)
+    remote = run_grid(p, d, executor=DaskExecutor(client), chunk_runs=1)
+    assert len(local.rows) == 6 and remote.rows == local.rows
+    assert len({r["metrics"]["rms_error_nm"] for r in local.rows}) == 6
+
+
+def test_cli_grid_on_a_local_cluster_prints_the_in_process_result():
+    from typer.testing import CliRunner
+
+    from bench.cli import app
+
+    args = ["sim", "step", "--set", "duration_s=0.1", "--json",
+            "--sweep", "controller.eps_inv=700,1100", "--sweep", "rig.k_nm_per_rad=270,330"]
+    local = CliRunner().invoke(app, args)
+    remote = CliRunner().invoke(app, [*args, "--dask", "local:2"])
+    assert remote.exit_code == local.exit_code and local.exit_code in (0, 1), remote.output
+    assert remote.stdout == local.stdout and len(json.loads(local.stdout)) == 4

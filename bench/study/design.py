@@ -15,9 +15,9 @@ a ``controller.model.*`` field is varied only when it is named in ``--vary`` its
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from bench.profiles.loader import parse_override_path
 from bench.study.dists import Dist, parse_dist
 from bench.study.errors import StudyConfigError
 
-__all__ = ["MODEL_FIELDS", "SweepDesign", "Vary", "make_design", "parse_vary"]
+__all__ = ["MODEL_FIELDS", "Design", "SweepDesign", "Vary", "make_design", "parse_vary"]
 
 #: the controller's plant model: pinned to the nominal values unless varied explicitly
 MODEL_FIELDS: tuple[str, ...] = ("controller.model.J_kgm2", "controller.model.b_nms",
@@ -35,6 +35,26 @@ MODEL_FIELDS: tuple[str, ...] = ("controller.model.J_kgm2", "controller.model.b_
 #: the largest --samples: the reducer keeps one float per run and metric (~25 metrics: ~200 B per run
 #: and controller, 200 MB at this bound)
 MAX_SAMPLES = 1_000_000
+
+
+class Design(Protocol):
+    """What a study's chunks need of its runs: this, :class:`SweepDesign` and the grid's
+    :class:`bench.study.grid.GridDesign` (both picklable: a chunk carries its design to a worker)."""
+
+    @property
+    def n_runs(self) -> int:
+        """Runs per controller."""
+
+    @property
+    def option(self) -> str:
+        """The CLI option a refused parameter is blamed on (``--vary``, ``--sweep``)."""
+
+    @property
+    def keep_rows(self) -> bool:
+        """Whether each run's JSON row comes back (the grid's per-run table), not only its figures."""
+
+    def overrides(self, s: int) -> Mapping[str, Any] | Sequence[str]:
+        """Run ``s``'s overrides, as :func:`bench.sim.batch.run_batch` takes them."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +81,14 @@ class SweepDesign:
     @property
     def n_runs(self) -> int:
         return self.samples
+
+    @property
+    def option(self) -> str:
+        return "--vary"
+
+    @property
+    def keep_rows(self) -> bool:
+        return False  # a Monte Carlo sweep is summarised: per run only its figures
 
     def overrides(self, s: int) -> dict[str, Any]:
         """The ``--set``-style overrides of sample ``s`` (a mapping path -> value, for ``run_batch``)."""

@@ -1,11 +1,13 @@
-"""Robustness sweeps: chunks of a :class:`~bench.study.design.SweepDesign` through the vectorised batch.
+"""Studies: chunks of a :class:`~bench.study.design.Design` through the vectorised batch.
 
-One code path with ``bench sim --sweep``: every chunk is one :func:`bench.sim.batch.run_batch` call
-(the same evaluation, judging and metrics as the grid sweep and the single offline run). A chunk's
-answer is only its per-run pass/fail and metric values (:class:`ChunkResult`, about 8 B per run and
-metric; no series), and a :class:`SweepReducer` files each answer under its sample indices as it
-arrives, so the summary is the same whatever the chunking, the number of workers or the order in
-which chunks come back. The executor is pluggable: :func:`run_in_process` here, the Dask one in
+One code path for ``bench sweep`` (a Monte Carlo :class:`~bench.study.design.SweepDesign`) and
+``bench sim --sweep`` (a grid, :class:`~bench.study.grid.GridDesign`): every chunk is one
+:func:`bench.sim.batch.run_batch` call (the same evaluation, judging and metrics as the single
+offline run). A chunk's answer is its per-run pass/fail and metric values (:class:`ChunkResult`,
+about 8 B per run and metric; no series), plus, when the design keeps rows (the grid), each run's
+JSON row; a :class:`SweepReducer` files each answer under its sample indices as it arrives, so the
+result is the same whatever the chunking, the number of workers or the order in which chunks come
+back. The executor is pluggable: :func:`run_in_process` here, the Dask one in
 :mod:`bench.study.dask_exec`.
 """
 
@@ -21,18 +23,22 @@ import numpy as np
 
 from bench.errors import ConfigError
 from bench.profiles import Limit, Profile
-from bench.sim.batch import run_batch
-from bench.study.design import SweepDesign
+from bench.sim.batch import BatchResult, run_batch
+from bench.study.design import Design
 from bench.study.errors import StudyConfigError
 
-__all__ = ["CHUNK_RUNS", "ChunkResult", "ChunkTask", "ControllerSummary", "MetricSummary", "dask_chunk_runs", "SweepReducer",
-           "SweepSummary", "metric_sense", "plan_tasks", "run_chunk", "run_in_process", "run_study", "shown_metrics",
-           "sweep_table"]
+__all__ = ["CHUNK_RUNS", "TABLE_METRICS", "ChunkResult", "ChunkTask", "ControllerSummary", "MetricSummary",
+           "dask_chunk_runs", "SweepReducer", "SweepSummary", "metric_sense", "plan_tasks", "run_chunk", "run_in_process",
+           "run_study", "shown_metrics", "sweep_table"]
 
 #: samples per chunk (one run_batch call, its default chunk: ~8 B per run-tick of records while it
 #: runs). A batch costs a fixed ~0.4 ms per tick plus ~2 ms per run (step profile, this VM), so
 #: chunks smaller than a few hundred runs waste the loop.
 CHUNK_RUNS = 500
+#: metrics shown in the tables (after the profile's limited ones): per run in the grid's, summarised in
+#: the Monte Carlo sweep's
+TABLE_METRICS = ("rms_error_nm", "max_error_nm", "settling_time_s", "overshoot_pct", "bandwidth_hz",
+                 "zero_effort_fraction", "saturated_fraction")
 #: metric entries that are not figures to summarise
 _NOT_FIGURES = frozenset({"samples", "mode", "diverged"})
 #: the bad direction of metrics the profile does not limit ("max": larger is worse)
@@ -52,7 +58,7 @@ class ChunkTask:
 
     controller: str
     profile: Profile
-    design: SweepDesign
+    design: Design
     start: int
     stop: int
 
@@ -72,6 +78,9 @@ class ChunkResult:
     passed: np.ndarray
     diverged: np.ndarray
     metrics: dict[str, np.ndarray]
+    #: per run, its JSON row (``{"overrides", "passed", "metrics", "failed_limits"}``) when the design
+    #: keeps rows (the grid), else empty
+    rows: tuple[dict[str, Any], ...] = ()
     #: CPU seconds the chunk took in its process (a figure for benchmarks, not part of the result)
     cpu_s: float = 0.0
 
@@ -82,11 +91,19 @@ def _figure(v: Any) -> float:
     return float(v)
 
 
+def _row(res: BatchResult, i: int) -> dict[str, Any]:
+    """Run ``i`` of ``res`` as a JSON row: its overrides, pass/fail, metrics (NaN -> null), failed limits."""
+    m = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in res.metrics[i].items()}
+    return {"overrides": list(res.overrides[i]), "passed": bool(res.passed[i]), "metrics": m,
+            "failed_limits": [str(r.limit) for r in res.reports[i].results if not r.passed]}
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Evaluate one chunk as one vectorised batch (pure: the same task gives the same result anywhere).
 
     Raises:
-        StudyConfigError: a drawn parameter the profile refuses (the message names the samples).
+        StudyConfigError: a parameter the profile refuses (the message names the samples and, as
+            its field, the design's option: ``--vary`` or ``--sweep``).
     """
     cpu0 = time.process_time()
     sets = [task.design.overrides(s) for s in range(task.start, task.stop)]
@@ -94,11 +111,12 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         res = run_batch(task.profile, sets, chunk_size=max(1, task.stop - task.start))
     except ConfigError as exc:
         raise StudyConfigError(f"{task.controller}, samples {task.start}..{task.stop - 1}: {exc}",
-                               field="--vary") from None
+                               field=task.design.option) from None
     names = sorted({k for m in res.metrics for k, v in m.items() if k not in _NOT_FIGURES and not math.isnan(_figure(v))})
     metrics = {k: np.array([_figure(m.get(k)) for m in res.metrics]) for k in names}
+    rows = tuple(_row(res, i) for i in range(res.n_runs)) if task.design.keep_rows else ()
     return ChunkResult(task.controller, task.start, task.stop, np.asarray(res.passed, bool).copy(),
-                       np.asarray(res.diverged, bool).copy(), metrics, time.process_time() - cpu0)
+                       np.asarray(res.diverged, bool).copy(), metrics, rows, time.process_time() - cpu0)
 
 
 def dask_chunk_runs(n_runs: int, n_threads: int) -> int:
@@ -106,7 +124,7 @@ def dask_chunk_runs(n_runs: int, n_threads: int) -> int:
     return max(1, min(CHUNK_RUNS, math.ceil(n_runs / (2 * max(1, n_threads)))))
 
 
-def plan_tasks(profiles: Mapping[str, Profile], design: SweepDesign, chunk_runs: int = CHUNK_RUNS) -> list[ChunkTask]:
+def plan_tasks(profiles: Mapping[str, Profile], design: Design, chunk_runs: int = CHUNK_RUNS) -> list[ChunkTask]:
     """Every chunk of every controller (the chunks do not change the result, only the parallelism)."""
     if isinstance(chunk_runs, bool) or not isinstance(chunk_runs, int) or chunk_runs < 1:
         raise StudyConfigError(f"must be an integer >= 1, got {chunk_runs!r}", field="--chunk")
@@ -199,7 +217,7 @@ class SweepSummary:
 
 class SweepReducer:
     """Files chunk results under their sample indices as they arrive (memory: one float per run and
-    metric, per controller); the summary does not depend on arrival order."""
+    metric, per controller, and the grid's rows); the summary does not depend on arrival order."""
 
     def __init__(self, controllers: Iterable[str], n_runs: int) -> None:
         self.n_runs = n_runs
@@ -207,6 +225,8 @@ class SweepReducer:
         self.diverged = {c: np.zeros(n_runs, bool) for c in self.passed}
         self.done = {c: np.zeros(n_runs, bool) for c in self.passed}
         self.values: dict[str, dict[str, np.ndarray]] = {c: {} for c in self.passed}
+        #: per controller, each run's JSON row (only for a design that keeps rows)
+        self.rows: dict[str, list[dict[str, Any] | None]] = {}
         self.cpu_s = 0.0
 
     def add(self, r: ChunkResult) -> None:
@@ -216,6 +236,8 @@ class SweepReducer:
         self.diverged[r.controller][sl] = r.diverged
         self.done[r.controller][sl] = True
         self.cpu_s += r.cpu_s
+        if r.rows:
+            self.rows.setdefault(r.controller, [None] * self.n_runs)[sl] = r.rows
         vals = self.values[r.controller]
         for name, arr in r.metrics.items():
             if name not in vals:
@@ -255,14 +277,14 @@ def run_in_process(fn: Callable[[ChunkTask], ChunkResult], tasks: Sequence[Chunk
         on_result(fn(t))
 
 
-def run_study(profiles: Mapping[str, Profile], design: SweepDesign, *, executor: Executor | None = None,
+def run_study(profiles: Mapping[str, Profile], design: Design, *, executor: Executor | None = None,
               chunk_runs: int = CHUNK_RUNS, progress: Callable[[float], None] | None = None,
               reducer: SweepReducer | None = None) -> SweepSummary:
     """Run ``design`` for every controller of ``profiles`` and summarise it.
 
     Args:
         profiles: controller name -> the profile that runs it (:func:`bench.study.controllers.controller_profiles`).
-        design: the samples (:func:`bench.study.design.make_design`).
+        design: the samples (:func:`bench.study.design.make_design`, :func:`bench.study.grid.make_grid`).
         executor: :func:`run_in_process` (default) or a :class:`bench.study.dask_exec.DaskExecutor`.
         chunk_runs: samples per chunk.
         progress: called with the number of chunks done.
@@ -290,9 +312,7 @@ def run_study(profiles: Mapping[str, Profile], design: SweepDesign, *, executor:
 # text
 # ---------------------------------------------------------------------------------------------
 def shown_metrics(summary: SweepSummary) -> list[str]:
-    """The metrics a table or figure shows: the profile's limited ones, then the grid sweep's columns."""
-    from bench.sim.sweep import TABLE_METRICS
-
+    """The metrics a table or figure shows: the profile's limited ones, then :data:`TABLE_METRICS`."""
     have = {m for c in summary.controllers.values() for m, s in c.metrics.items() if s.n}
     wanted = [lim.metric for lim in summary.limits] + list(TABLE_METRICS)
     return [m for m in dict.fromkeys(wanted) if m in have]
