@@ -116,6 +116,13 @@ class LiveView:
         if now >= self._next_ns:
             self._publish(now)
 
+    def latest(self, frames: dict[int, bytes]) -> None:
+        """Take the last data of each id of a stretch of the bus (the rig's capture read while it runs)."""
+        self._latest.update(frames)
+        now = time.monotonic_ns()
+        if now >= self._next_ns:
+            self._publish(now)
+
     def event(self, kind: str, **fields: Any) -> None:
         """Publish one run event at once (events are rare)."""
         self._events.log({"kind": kind, **{k: v for k, v in fields.items() if _plain(v)}})

@@ -90,6 +90,28 @@ def test_a_foxglove_client_receives_the_run_live(tmp_path):
     assert len(set(tau)) > 1 and max(abs(t) for t in tau) <= 32.767  # a moving sine, decoded
 
 
+@pytest.mark.slow
+def test_a_realtime_run_watched_live_is_sequenced_by_the_rig_and_the_view_reads_its_capture(tmp_path):
+    """--live no longer puts the bench back on the bus: the plant sends the setpoints and records, and
+    the live view is fed from the blocks it closed (a moving tau_d and the error reach the client)."""
+    from bench.recording import read_recording
+
+    port = _free_port()
+    out = tmp_path / "live-rt.mcap"
+    cmd = [sys.executable, "-m", "bench.cli", "run", "sine", "--set", "duration_s=3", "--retries", "0",
+           "--live-at", f"127.0.0.1:{port}", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        got = asyncio.run(_watch(port, ("/bench/live",), 10_000, time.monotonic() + 60))  # until the run ends
+    finally:
+        _out, err = proc.communicate(timeout=120)
+    assert proc.returncode in (0, 1, 4), err  # PASS, FAIL or INVALID (a host that broke real time)
+    kinds = {ev.get("kind") for _t, ev in read_recording(out).events}
+    assert "rig_capture_imported" in kinds  # the rig sequenced and recorded the run
+    moving = [m for m in got["/bench/live"] if "tau_d_nm" in m and "error_nm" in m]
+    assert len(moving) >= 3 and len({m["tau_d_nm"] for m in moving}) > 1, got["/bench/live"][:3]
+
+
 # ------------------------------------------------------------------ the shipped layout and the recordings
 def test_the_shipped_layout_is_current():
     from pathlib import Path

@@ -222,3 +222,27 @@ def test_the_bench_never_reads_a_header_the_plant_is_rewriting(tmp_path):
         stop.set()
         writer.join(30)
     assert not torn, f"{len(torn)} of {reads} reads torn, e.g. {torn[:2]}"
+
+
+def test_a_live_view_reads_the_blocks_the_plant_closed_and_the_last_frame_of_each_id(tmp_path):
+    """While the plant writes, the bench's live feed takes each closed block once, never the open one."""
+    from bench.recording.rigcapture import BLOCK_FRAMES, HEADER, closed_blocks, latest_by_id
+
+    path = tmp_path / "feed.capture"
+    cap = RigCaptureWriter(path, loop_ids=frozenset({0x100, 0x101}), size_hint=1 << 16)
+    sent = []
+    offset, seen = HEADER.size, []
+    for i in range(3 * BLOCK_FRAMES + 100):  # three closed blocks, the fourth open
+        fid = 0x100 + (i % 2)
+        data = i.to_bytes(4, "little") * 2
+        cap.add(1.0 + i * 1e-4, fid, data)
+        sent.append((fid, data))
+        if i % 7 == 6:
+            cap.commit()
+            payloads, offset = closed_blocks(path, offset, read_status(path).open_block)
+            seen += [(f.arbitration_id, f.data) for p in payloads for f in unpack_capture(p)]
+    assert seen == sent[:3 * BLOCK_FRAMES]  # each closed block once, in order; nothing of the open one
+    cap.close()
+    payloads, _ = closed_blocks(path, HEADER.size, read_status(path).open_block)
+    last = latest_by_id(payloads[-1])
+    assert last == {0x100: sent[3 * BLOCK_FRAMES - 2][1], 0x101: sent[3 * BLOCK_FRAMES - 1][1]}

@@ -183,6 +183,7 @@ class RigStatus:
     started: bool
     done: bool
     done_mono_s: float
+    open_block: int = 0  # offset of the block the plant is filling: the blocks before it are final
 
 
 def read_status(path: Path, last: RigStatus | None = None) -> RigStatus | None:
@@ -208,7 +209,7 @@ def read_status(path: Path, last: RigStatus | None = None) -> RigStatus | None:
                 raise RecordingError(f"{path}: not a rig capture (magic {magic!r})")
             if seq % 2 == 0 and os.pread(fd, _SEQ.size, _SEQ_AT) == raw[_SEQ_AT:_BODY_AT]:
                 return RigStatus(end, loop_ns * 1e-9, hb_ns * 1e-9, offset, hb, tick, bool(flags & FLAG_STARTED),
-                                 bool(flags & FLAG_DONE), done_ns * 1e-9)
+                                 bool(flags & FLAG_DONE), done_ns * 1e-9, _blk)
             now = time.monotonic()
             if give_up is None:
                 give_up = now + READ_RETRY_S
@@ -247,6 +248,40 @@ def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[in
                     kept = [f for f in unpack_capture(payload) if f.log_time_ns >= after_ns]
                     payload, n, first = pack_capture(kept), len(kept), kept[0].log_time_ns
                 yield n, first, last, payload
+
+
+def closed_blocks(path: Path, start: int, stop: int) -> tuple[list[bytes], int]:
+    """The payloads of the blocks from file offset ``start`` (:data:`HEADER`.size for the first) up to
+    ``stop`` (a status's ``open_block``: the blocks before it are final while the plant writes), and the
+    offset to read from next. For a view of the run while it goes; :func:`iter_blocks` reads it after."""
+    out: list[bytes] = []
+    if stop <= start:
+        return out, start
+    with open(path, "rb") as fh:
+        raw = os.pread(fh.fileno(), stop - start, start)
+    i = 0
+    while i + BLOCK.size <= len(raw):
+        n, nbytes, _first, _last = BLOCK.unpack_from(raw, i)
+        if not (0 <= n <= BLOCK_FRAMES and i + BLOCK.size + nbytes <= len(raw)):
+            raise RecordingError(f"{path}: block at offset {start + i} is not valid (frames {n}, bytes {nbytes})")
+        out.append(raw[i + BLOCK.size:i + BLOCK.size + nbytes])
+        i += BLOCK.size + nbytes
+    return out, start + i
+
+
+def latest_by_id(payload: bytes, into: dict[int, bytes] | None = None) -> dict[int, bytes]:
+    """The last data of each arbitration id in a /can/capture payload (record heads walked, frames not
+    unpacked): what a live view of the bus needs of a block."""
+    out = {} if into is None else into
+    i, n, size, head = 0, len(payload), _FRAME.size, _FRAME.unpack_from
+    while i + size <= n:
+        _t, fid, dlc = head(payload, i)
+        i += size
+        if i + dlc > n:
+            break
+        out[fid] = payload[i:i + dlc]
+        i += dlc
+    return out
 
 
 def iter_control(path: Path) -> Iterator[tuple[int, int, bytes]]:

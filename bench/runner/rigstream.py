@@ -15,8 +15,8 @@ processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline mi
 
 Not used (the bench streams as before) with ``--attach`` (no plant emulator), for profiles with faults
 (injected on the bench's or the children's paths around the bench's own stream; process faults are
-timed by the bench) and with ``--live`` (the live view feeds on the frames the bench hears). In
-lockstep the plant sends the setpoints (the bench is then not a third process in every m-th round
+timed by the bench). A run watched ``--live`` is sequenced by the rig too: the live view reads the
+blocks the plant closed at each of the bench's polls (:class:`LiveFeed`), not the bus. In lockstep the plant sends the setpoints (the bench is then not a third process in every m-th round
 trip) and the bench records, as before.
 """
 
@@ -29,7 +29,7 @@ from typing import Any
 from bench.errors import ProtocolError, RecordingError, RunError
 from bench.profiles import Profile
 from bench.protocol import frames
-from bench.recording.rigcapture import iter_blocks, iter_control, read_status
+from bench.recording.rigcapture import HEADER, closed_blocks, iter_blocks, iter_control, latest_by_id, read_status
 from bench.recording.writer import CAPTURE_HEAD
 from bench.runner.node import ENABLE_WAIT_S, check_enabled
 
@@ -43,12 +43,32 @@ SETTLE_S = 0.05
 CATCH_UP_S = 0.5
 
 
-def rig_runs_sequence(mode: str, attach: bool, profile: Profile, live: Any, sequencer: str) -> bool:
+def rig_runs_sequence(mode: str, attach: bool, profile: Profile, sequencer: str) -> bool:
     """Whether the plant emulator sends the setpoints (see the module doc): realtime and lockstep runs
-    with their own children and no faults; realtime runs watched ``--live`` keep the bench's stream."""
+    with their own children and no faults (a realtime run watched ``--live`` too: the view reads the
+    rig's capture, see :class:`LiveFeed`)."""
     if sequencer != "rig" or attach or profile.faults:
         return False
-    return mode == "lockstep" or (mode == "realtime" and live is None)
+    return mode in ("lockstep", "realtime")
+
+
+class LiveFeed:
+    """Feeds a live view from the rig's capture while the plant records the run: at each of the bench's
+    polls, the last frame of each id in the blocks the plant closed since the previous one (a block is
+    512 frames, ~40 ms of a 5 kHz loop). The bench still receives nothing while the loop runs."""
+
+    def __init__(self, live: Any, capture: Path) -> None:
+        self.live, self.capture = live, capture
+        self.offset = HEADER.size
+
+    def poll(self, st: Any) -> None:
+        """Take what the plant committed up to its open block (status ``st``)."""
+        payloads, self.offset = closed_blocks(self.capture, self.offset, st.open_block)
+        if payloads:
+            latest: dict[int, bytes] = {}
+            for p in payloads:
+                latest_by_id(p, latest)
+            self.live.latest(latest)
 
 
 def rig_records(mode: str, sequences: bool) -> bool:
@@ -91,6 +111,7 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
     give_up = t0 + 1.5 * profile.duration_s + 2.0
     enabled = False
     st = None
+    feed = LiveFeed(s.live, capture) if s.live is not None else None
     while True:
         time.sleep(POLL_S)
         s._check_children()
@@ -103,6 +124,8 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
             if now - t0 > ENABLE_WAIT_S:
                 raise RunError(f"the plant emulator wrote no capture ({capture})")
             continue
+        if feed is not None:
+            feed.poll(st)
         hb = _driver_heartbeat(s, st)
         state = hb.state if hb is not None and st.driver_hb_mono_s >= t0 else None
         if state == "FAULT" and s.driver_fault is None:

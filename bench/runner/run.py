@@ -191,7 +191,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
     # asking one driver for a session at once each know which grant is theirs
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
-    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
+    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.sequencer)
     by_rig = rigstream.rig_records(opts.mode, rig_seq)  # the rig also records (realtime)
     # beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
     capture = rig_capture_path(Path(opts.output))
