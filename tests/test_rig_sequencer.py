@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from bench.profiles import load_profile
-from bench.protocol import AliveCounter, Codec, frames
+from bench.protocol import Codec, frames
 from bench.recording.rigcapture import RigCaptureWriter, iter_blocks, iter_control, read_status
 from bench.recording.writer import unpack_capture
 from bench.session import BenchFrames
