@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from bench.profiles import load_profile
-from bench.protocol import AliveCounter, Codec, frames
+from bench.protocol import Codec, frames
 from bench.recording.rigcapture import RigCaptureWriter, iter_blocks, iter_control, read_status
 from bench.recording.writer import unpack_capture
 from bench.session import BenchFrames
@@ -174,3 +174,75 @@ def test_a_file_that_is_not_a_capture_is_refused_by_name(tmp_path, bad):
     p.write_bytes(bad)
     with pytest.raises(RecordingError, match="x.capture"):
         list(iter_blocks(p))
+
+
+def _commit_forever(path: str, ready, stop) -> None:
+    """A plant's capture: frames added and the header rewritten every 20 us (a plant ticks every
+    200 us), the file growing."""
+    import time
+
+    cap = RigCaptureWriter(Path(path), loop_ids=frozenset({0x100}), size_hint=1 << 16)
+    ready.set()
+    tick = 0
+    while not stop.is_set():
+        t_next = time.perf_counter() + 20e-6
+        while time.perf_counter() < t_next:  # paced like a loop, not parked
+            pass
+        for _ in range(6):
+            cap.add(1.0, 0x100, b"\x55" * 8)
+        tick += 1
+        cap.tick, cap.loop_ns, cap.done_ns, cap.driver_hb = tick, 1000 * tick, 1000 * tick, tick.to_bytes(8, "little")
+        cap.commit()
+    cap.close()
+
+
+def test_the_bench_never_reads_a_header_the_plant_is_rewriting(tmp_path):
+    """The bench polls the header while the plant commits every tick: each read is one commit's
+    fields (a read that saw a zeroed or half-written header once ended a run as "wrote no capture")."""
+    import multiprocessing as mp
+
+    path = tmp_path / "live.capture"
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    writer = ctx.Process(target=_commit_forever, args=(str(path), ready, stop))
+    writer.start()
+    try:
+        assert ready.wait(60)
+        torn, last_end, reads, st = [], 0, 0, None
+        while reads < 100_000 or last_end < (1 << 20):  # and past a few growths of the file
+            # a header the plant is in the middle of rewriting gives the last one read
+            st = read_status(path, st)
+            reads += 1
+            if (st is None or round(st.loop_mono_s * 1e9) != 1000 * st.tick or round(st.done_mono_s * 1e9) != 1000 * st.tick
+                    or st.driver_heartbeat != st.tick.to_bytes(8, "little") or st.end < last_end):
+                torn.append(st)
+            else:
+                last_end = st.end
+    finally:
+        stop.set()
+        writer.join(30)
+    assert not torn, f"{len(torn)} of {reads} reads torn, e.g. {torn[:2]}"
+
+
+def test_a_live_view_reads_the_blocks_the_plant_closed_and_the_last_frame_of_each_id(tmp_path):
+    """While the plant writes, the bench's live feed takes each closed block once, never the open one."""
+    from bench.recording.rigcapture import BLOCK_FRAMES, HEADER, closed_blocks, latest_by_id
+
+    path = tmp_path / "feed.capture"
+    cap = RigCaptureWriter(path, loop_ids=frozenset({0x100, 0x101}), size_hint=1 << 16)
+    sent = []
+    offset, seen = HEADER.size, []
+    for i in range(3 * BLOCK_FRAMES + 100):  # three closed blocks, the fourth open
+        fid = 0x100 + (i % 2)
+        data = i.to_bytes(4, "little") * 2
+        cap.add(1.0 + i * 1e-4, fid, data)
+        sent.append((fid, data))
+        if i % 7 == 6:
+            cap.commit()
+            payloads, offset = closed_blocks(path, offset, read_status(path).open_block)
+            seen += [(f.arbitration_id, f.data) for p in payloads for f in unpack_capture(p)]
+    assert seen == sent[:3 * BLOCK_FRAMES]  # each closed block once, in order; nothing of the open one
+    cap.close()
+    payloads, _ = closed_blocks(path, HEADER.size, read_status(path).open_block)
+    last = latest_by_id(payloads[-1])
+    assert last == {0x100: sent[3 * BLOCK_FRAMES - 2][1], 0x101: sent[3 * BLOCK_FRAMES - 1][1]}

@@ -191,7 +191,7 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
     # lockstep: the offline simulator's tag (same bytes); otherwise a fresh one, so that two benches
     # asking one driver for a session at once each know which grant is theirs
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
-    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
+    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.sequencer)
     by_rig = rigstream.rig_records(opts.mode, rig_seq)  # the rig also records (realtime)
     # beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
     capture = rig_capture_path(Path(opts.output))
@@ -259,6 +259,8 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             _linger(s, LINGER_S)
         if pfaults is not None:
             pfaults.release_all()
+        if by_rig and s is not None and not s.record:  # the plant records: let it take the last frames
+            rigstream.wait_recorded(s, capture, time.monotonic())
         children.stop()
         if bus is not None:
             bus.close()
