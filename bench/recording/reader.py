@@ -10,9 +10,11 @@ from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, DataEnd, Message, Schema
+from mcap.stream_reader import StreamReader
 
 from bench.errors import RecordingError
-from bench.recording.frame import RawFrame
+from bench.recording.frame import RawFrame, raw_decoder, schema_bytes
 from bench.recording.writer import CAPTURE_TOPIC, EVENTS_TOPIC, METRICS_TOPIC, RAW_TOPIC, unpack_capture
 
 
@@ -34,10 +36,19 @@ class Recording:
         return self.metadata.get("run", {})
 
 
-def _raw_frame(message: Any) -> RawFrame:
-    """One ``/can/raw`` message as the frame it records."""
-    obj = json.loads(message.data)
-    return RawFrame(message.log_time, int(obj["id"]), bytes.fromhex(obj["data"]))
+class _RawFrames:
+    """``/can/raw`` messages as the frames they record, each read in the form its channel's schema
+    says (base64; hex in recordings made before base64)."""
+
+    def __init__(self) -> None:
+        self._by_schema: dict[int, Any] = {}
+
+    def __call__(self, schema: Any, message: Any) -> RawFrame:
+        sid = schema.id if schema is not None else 0
+        decode = self._by_schema.get(sid)
+        if decode is None:
+            decode = self._by_schema[sid] = raw_decoder(schema_bytes(schema))
+        return decode(message.log_time, message.data)
 
 
 def _summary(reader: Any, p: Path) -> Any:
@@ -69,12 +80,27 @@ class StreamedFrames:
         self.path, self.topic = path, topic
 
     def __iter__(self):
+        # read linearly, chunk after chunk: the indexed reader (iter_messages) decodes every chunk
+        # before it yields a message, so memory grew with the run and the first frame came last
+        raw = _RawFrames()
+        capture = self.topic == CAPTURE_TOPIC
+        schemas: dict[int, Schema] = {}
+        wanted: dict[int, Schema | None] = {}
         with self.path.open("rb") as fh:
-            for _schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
-                if self.topic == CAPTURE_TOPIC:
-                    yield from unpack_capture(msg.data)
-                else:
-                    yield _raw_frame(msg)
+            for rec in StreamReader(fh, validate_crcs=False).records:
+                if isinstance(rec, Message):
+                    if rec.channel_id in wanted:
+                        if capture:
+                            yield from unpack_capture(rec.data)
+                        else:
+                            yield raw(wanted[rec.channel_id], rec)
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    if rec.topic == self.topic:
+                        wanted[rec.id] = schemas.get(rec.schema_id)
+                elif isinstance(rec, DataEnd):  # the summary repeats what came before
+                    return
 
 
 def stream_recording(path: str | Path) -> Recording:
@@ -111,10 +137,11 @@ def _read_messages(reader: Any, topics: list[str] | None) -> _Messages:
     events: list[tuple[int, dict[str, Any]]] = []
     metrics: dict[str, Any] | None = None
     counts: dict[str, int] = {}
-    for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+    raw = _RawFrames()
+    for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
         if channel.topic == RAW_TOPIC:
-            frames.append(_raw_frame(message))
+            frames.append(raw(schema, message))
         elif channel.topic == CAPTURE_TOPIC:
             captured.extend(unpack_capture(message.data))
         elif channel.topic == EVENTS_TOPIC:

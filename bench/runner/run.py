@@ -202,7 +202,7 @@ def _prepare(profile: Profile, opts: RunOptions, codec: Codec) -> _Run:
     writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=False,
                        capture=True)
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
-    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.live, opts.sequencer)
+    rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.sequencer)
     return _Run(profile, opts, codec, workdir, children, writer, tag, rig_seq,
                 rigstream.rig_records(opts.mode, rig_seq), rig_capture_path(Path(opts.output)))
 
@@ -312,6 +312,8 @@ def _tear_down(r: _Run) -> None:
         linger(s, LINGER_S)
     if r.pfaults is not None:
         r.pfaults.release_all()
+    if r.by_rig and s is not None and not s.record:  # the plant records: let it take the last frames
+        rigstream.wait_recorded(s, r.capture, time.monotonic())
     r.children.stop()
     if r.bus is not None:
         r.bus.close()
