@@ -502,3 +502,20 @@ def test_largest_applied_torque_is_kept():
     for i, tau in enumerate((1.0, -3.5, 2.0, 3.5)):
         p.on_frame(*frames.motor_command(CODEC, tau, 0, i), 0.0)
     assert p.tau_applied_max_nm == 3.5
+
+
+@pytest.mark.parametrize("tau, applied", [(0.8, 0.5), (-0.8, -0.5)])
+def test_command_beyond_a_rig_limit_below_one_nm_is_clamped_to_the_limit_of_its_sign(tau, applied):
+    p = make(tau_limit_nm=0.5)
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, tau, 0, 0), 0.0)
+    assert p.tau_m == applied and p.torque_limit_violations == 1
+
+
+@pytest.mark.parametrize("rate", [50.0, -50.0])
+def test_truth_joint_rate_beyond_the_frame_range_is_clipped(rate):
+    p = make(params=WeightedLinkParams())
+    p.x = (0.1, rate, 0.1, rate)  # the link swinging faster than the JointRate field can say
+    truth = frames.parse_plant_truth(CODEC, p.emit()[1][1])
+    assert truth.joint_rate_rad_s == pytest.approx(math.copysign(32.767, rate), abs=1e-9)
+    assert truth.joint_angle_rad == pytest.approx(0.1, abs=1e-3)
