@@ -395,3 +395,27 @@ def test_a_step_signal_without_t0_or_offset_steps_at_zero_from_zero():
     assert m == ref
     assert m["settling_time_s"] == pytest.approx(0.2) and m["overshoot_pct"] == pytest.approx(10.0)
     assert m["zero_effort_fraction"] == pytest.approx(5 / 6)
+
+
+def test_top_band_lag_is_fitted_over_the_whole_top_band_of_the_24():
+    # y lags u by 90 degrees above 17.25 Hz (the top band of 25) and follows it below: the ~7 samples
+    # between 17.15 Hz (the top band's lower edge) and 17.25 Hz pull the fitted lag below 90 degrees
+    t, u, _y = chirp_run()
+    f = np.asarray(CHIRP.instantaneous_freq_hz(t))
+    tau, tau_dot, _ = CHIRP.evaluate(t)
+    lagged = -np.asarray(tau_dot) / (2.0 * math.pi * f)  # a sin(phi - 90 deg) = -a cos(phi)
+    y = np.where(f >= 20.0 / 40 ** (1 / 25), lagged, u)
+    assert np.sum((f >= 20.0 / 40 ** (1 / 24)) & (f < 20.0 / 40 ** (1 / 25))) >= 5
+    lag = chirp_metrics(t, u, y, CHIRP)["phase_lag_top_deg"]
+    assert 80.0 < lag < 89.0
+
+
+@pytest.mark.parametrize("f_lo, f_hi, bands", [(16.0, 16.5, 1), (15.5, 16.0, 0)], ids=["on_lower_edge", "on_upper_edge"])
+def test_a_band_holds_a_bin_on_its_lower_edge_but_not_one_on_its_upper_edge(f_lo, f_hi, bands):
+    # 1024 samples at 1024 Hz: the bins are exactly 0, 1, 2, ... Hz, and a band's ends are its f_lo, f_hi
+    t = np.arange(1024) / 1024.0
+    u = np.sin(2 * math.pi * 16.0 * t)
+    fc, h = tracking_gain(t, u, 2.0 * u, f_lo, f_hi, n_bands=1)
+    assert fc.size == bands
+    if bands:
+        assert abs(h[0]) == pytest.approx(2.0)
