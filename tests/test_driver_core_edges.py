@@ -11,10 +11,10 @@ import math
 
 import pytest
 
-from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
+from bench.control import PdDobTorque, RateEstimator, ResClfQp, theta_delta_from_counts
 from bench.driver.core import DISABLED, ENABLED, FAULT, FRESH_SLACK_S, DriverConfig, DriverCore
 from bench.protocol import Codec, frames
-from test_driver_core import CPR, DT, Bench, command_of, counts_for, enabled_bench, no_command
+from test_driver_core import CPR, DT, Bench, command_of, counts_for, enabled_bench, flip, no_command
 
 CODEC = Codec.load()
 ID_TEL = CODEC.frame_id("DriverTelemetry", 1)
@@ -527,3 +527,44 @@ def test_refused_control_frames_are_each_counted():
     for _ in range(2):
         assert b.d.on_frame(fid, bytes(bad), 0.0) == []
     assert b.d.decode_errors == 2
+
+
+# ------------------------------------------------------------------ the law as the driver runs it
+def test_after_disable_a_feedforward_driver_extrapolates_no_setpoint_at_all():
+    # setpoints 5 ticks apart (the realtime extrapolation may reach 5 ticks), then DISABLE forgets the
+    # setpoint: at rest at theta 0 the CLF of "no setpoint" is exactly 0 however long since the last one
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(feedforward=True, telemetry_decimation=1))
+    for n in range(1, 6):
+        b.enc(n * DT)
+    b.sp(5 * DT, 1.0, 50.0, 2000.0)
+    b.ctl(5 * DT, "DISABLE")
+    for n in range(6, 12):
+        out = b.enc(n * DT)
+        assert (command_of(out).tau_m_nm, telemetry(out).v) == (0.0, 0.0), n
+
+
+def test_a_pd_dob_driver_feeds_its_observer_the_command_it_sent():
+    cfg = DriverConfig(controller_kind=2, telemetry_decimation=1)
+    ref = PdDobTorque(cfg.J_kgm2, cfg.b_nms, cfg.k_nm_per_rad, cfg.pd_kp, cfg.pd_kd, cfg.tau_max, cfg.dob_cutoff_hz, DT)
+    est = RateEstimator(DT, cfg.rate_cutoff_hz)
+    b = Bench(cfg)
+    for n in range(24):
+        if n == 12:
+            b.ctl(n * DT, "ENABLE")  # before it the driver holds zero torque: the observer is told 0
+        th = 0.0002 * n
+        theta = theta_of(th)
+        want = ref.solve(theta, est.update(theta), 2.0)
+        sent = want.tau_m if n >= 12 else 0.0
+        ref.applied(sent)
+        b.sp(n * DT, 2.0)
+        got = command_of(b.enc(n * DT, theta=th)).tau_m_nm
+        assert got == pytest.approx(sent, abs=1e-3), n
+
+
+def test_every_param_frame_refused_as_bad_is_counted():
+    b = Bench()
+    for k in range(3):
+        fid, data = b.par_frame("EPS_INV", 500.0)
+        ack = frames.parse_param_ack(CODEC, b.d.on_frame(fid, flip(data, 0), 0.0)[0][1])
+        assert ack.result == "BAD_FRAME" and b.d.param_rejected == k + 1
+    assert b.heartbeat(0.0).rejected_frames == 3
