@@ -568,3 +568,13 @@ def test_every_param_frame_refused_as_bad_is_counted():
         ack = frames.parse_param_ack(CODEC, b.d.on_frame(fid, flip(data, 0), 0.0)[0][1])
         assert ack.result == "BAD_FRAME" and b.d.param_rejected == k + 1
     assert b.heartbeat(0.0).rejected_frames == 3
+
+
+def test_every_session_request_refused_while_enabled_is_counted_and_logged():
+    b = enabled_bench(tau_d=1.0)
+    before = b.d.control_rejected
+    for k in range(3):
+        out = b.send(frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=40 + k), 0.0)
+        assert frames.parse_heartbeat(CODEC, out[0][1]).state == ENABLED and len(out) == 1
+        assert b.d.control_rejected == before + k + 1
+    assert [ev[1:] for ev in b.d.events[-3:]] == [("session_refused", {"state": ENABLED})] * 3
