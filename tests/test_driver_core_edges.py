@@ -570,11 +570,55 @@ def test_every_param_frame_refused_as_bad_is_counted():
     assert b.heartbeat(0.0).rejected_frames == 3
 
 
-def test_every_session_request_refused_while_enabled_is_counted_and_logged():
+def test_every_session_request_refused_while_enabled_is_counted_logged_and_answered_with_a_heartbeat():
     b = enabled_bench(tau_d=1.0)
     before = b.d.control_rejected
     for k in range(3):
-        out = b.send(frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=40 + k), 0.0)
-        assert frames.parse_heartbeat(CODEC, out[0][1]).state == ENABLED and len(out) == 1
+        t = 0.015 + k * 1e-3
+        out = b.send(frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=40 + k), t)
+        assert [fid for fid, _ in out] == [ID_HB] and frames.parse_heartbeat(CODEC, out[0][1]).state == ENABLED
         assert b.d.control_rejected == before + k + 1
-    assert [ev[1:] for ev in b.d.events[-3:]] == [("session_refused", {"state": ENABLED})] * 3
+        assert b.d.events[-1] == (t, "session_refused", {"state": ENABLED})
+    assert b.d.poll(0.025) == []  # the last heartbeat went out at 0.017: the next is due at 0.037
+
+
+# ------------------------------------------------------------------ sessions and node ids
+@pytest.mark.parametrize("first, grants", [
+    (0x5EA1, [0x5EA1, 0x5EA2, 0x5EA3]),
+    (0x12FF, [0x12FF, 0x1301, 0x1302]),  # a low byte of 0 means "no session": skipped
+    (0x1200, [0x1201, 0x1202, 0x1203]),
+    (0xFFFF, [0xFFFF, 0x0001, 0x0002]),  # modulo 2^16, and 0x0000 skipped
+    (0x10005, [0x0005, 0x0006, 0x0007]),
+])
+def test_sessions_are_granted_from_first_session_on_skipping_a_zero_low_byte(first, grants):
+    b = Bench(DriverConfig(first_session=first), open_session=False)
+    got = [b.open(0.001 * k, tag=10 + k) for k in range(3)]
+    assert got == grants
+    opened = [ev for ev in b.d.events if ev[1] == "session_opened"]
+    assert opened == [(0.001 * k, "session_opened", {"session": s, "request_tag": 10 + k}) for k, s in enumerate(grants)]
+
+
+def test_a_driver_of_another_node_grants_and_beats_on_its_ids_and_ignores_its_own_frames():
+    d = DriverCore(CODEC, DriverConfig(node_id=3))
+    out = d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=3, session=9), 0.0)
+    assert [fid for fid, _ in out] == [CODEC.frame_id("SessionGrant", 3), CODEC.frame_id("Heartbeat", 3)]
+    assert frames.parse_session_grant(CODEC, out[0][1]).request_tag == 9
+    for name in ("MotorCommand", "ParamAck", "DriverTelemetry", "Heartbeat"):  # its own, seen on the bus
+        assert d.on_frame(CODEC.frame_id(name, 3), bytes(8), 0.0) == []
+    assert d.foreign_frames == 0
+    d.on_frame(CODEC.frame_id("MotorCommand", 1), bytes(8), 0.0)  # another driver's
+    assert d.foreign_frames == 1
+
+
+def test_in_lockstep_a_driver_without_a_session_answers_no_encoder_frame():
+    b = Bench(DriverConfig(lockstep_period_ticks=5), open_session=False)
+    assert all(b.enc(n * DT) == [] for n in range(7))  # no setpoint can arrive: every tick waits
+    b.open(7 * DT)
+    b.sp(7 * DT, 1.0)
+    assert command_of(b.enc(8 * DT)).echo_seq == 7  # positive control: with its setpoint it answers
+
+
+def test_the_driver_exposes_the_controller_and_estimator_it_runs():
+    d = DriverCore(CODEC, DriverConfig(controller_kind=2))
+    assert isinstance(d.controller, PdDobTorque) and d.controller is d.law.ctrl
+    assert isinstance(d.estimator, RateEstimator) and d.estimator is d.law.estimator
