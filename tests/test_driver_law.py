@@ -146,7 +146,8 @@ BATCH = [
     [c for c in BATCH if not c.feedforward],
     [c for c in BATCH if c.controller_kind == 0],
     [replace(c, feedforward=True) for c in BATCH],
-], ids=["mixed_kinds_and_feedforward", "mixed_kinds_feedforward_off", "one_kind", "all_feedforward"])
+    [BATCH[0], BATCH[2], BATCH[1], BATCH[5]],
+], ids=["mixed_kinds_and_feedforward", "mixed_kinds_feedforward_off", "one_kind", "all_feedforward", "two_kinds"])
 def test_batch_element_i_is_the_single_driver_of_config_i(cfgs):
     batch = law(cfgs)
     singles = [law(c) for c in cfgs]
