@@ -622,3 +622,16 @@ def test_the_driver_exposes_the_controller_and_estimator_it_runs():
     d = DriverCore(CODEC, DriverConfig(controller_kind=2))
     assert isinstance(d.controller, PdDobTorque) and d.controller is d.law.ctrl
     assert isinstance(d.estimator, RateEstimator) and d.estimator is d.law.estimator
+
+
+def test_a_driver_of_another_node_takes_the_setpoints_of_its_node():
+    d = DriverCore(CODEC, DriverConfig(node_id=3))
+    out = d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=3, session=9), 0.0)
+    session = frames.parse_session_grant(CODEC, out[0][1]).session
+    d.on_frame(*frames.torque_setpoint(CODEC, 2.0, 0.0, 0.0, 0, node_id=3, session=session), 0.0)
+    d.on_frame(*frames.encoder_feedback(CODEC, 0, 0, 0, 0, node_id=3), 0.0)
+    d.on_frame(*frames.driver_control(CODEC, "ENABLE", 1, node_id=3, session=session), 0.0)
+    out = d.on_frame(*frames.encoder_feedback(CODEC, 1, 0, 0, 1, node_id=3), DT)
+    cmd = frames.parse_motor_command(CODEC, [b for fid, b in out if fid == CODEC.frame_id("MotorCommand", 3)][0])
+    assert d.rejected_frames == 0 and cmd.enabled and cmd.active
+    assert cmd.tau_m_nm == pytest.approx(qp().solve(0.0, 0.0, 2.0).tau_m, abs=1e-3)

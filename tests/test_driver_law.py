@@ -147,7 +147,9 @@ BATCH = [
     [c for c in BATCH if c.controller_kind == 0],
     [replace(c, feedforward=True) for c in BATCH],
     [BATCH[0], BATCH[2], BATCH[1], BATCH[5]],
-], ids=["mixed_kinds_and_feedforward", "mixed_kinds_feedforward_off", "one_kind", "all_feedforward", "two_kinds"])
+    [replace(c, Q=(2.0, 0.3, 1.5)) for c in BATCH if c.controller_kind == 0],
+], ids=["mixed_kinds_and_feedforward", "mixed_kinds_feedforward_off", "one_kind", "all_feedforward", "two_kinds",
+        "clf_weight_q"])
 def test_batch_element_i_is_the_single_driver_of_config_i(cfgs):
     batch = law(cfgs)
     singles = [law(c) for c in cfgs]
@@ -178,7 +180,7 @@ def test_batch_feedforward_flag_is_one_bool_when_all_agree_and_per_run_otherwise
 def test_empty_batch_is_a_config_error_naming_config():
     with pytest.raises(ConfigError) as e:
         law([])
-    assert e.value.field == "config"
+    assert (e.value.field, e.value.reason) == ("config", "a batch needs at least one driver configuration")
 
 
 @pytest.mark.parametrize("field, other", [
@@ -186,7 +188,7 @@ def test_empty_batch_is_a_config_error_naming_config():
 def test_batch_drivers_must_share_rate_q_resolution_and_telemetry_cadence(field, other):
     with pytest.raises(ConfigError) as e:
         law([DriverConfig(), DriverConfig(), replace(DriverConfig(), **{field: other})])
-    assert e.value.field == field and field in str(e.value)
+    assert (e.value.field, e.value.reason) == (field, f"every driver of a batch must share {field}")
     law([replace(DriverConfig(), **{field: other})] * 2)  # equal in every driver: accepted
 
 
