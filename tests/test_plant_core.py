@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
-from plant_emulator.core import PlantConfig, PlantCore
+from plant_emulator.core import PlantConfig, PlantCore, truth_torques
 from plant_emulator.disturbances import DisturbanceSet
 from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
 from plant_emulator.models import (
     LockedParams,
+    equilibrium_state,
     WeightedLinkParams,
     joint_state,
     locked_output,
@@ -519,3 +521,10 @@ def test_truth_joint_rate_beyond_the_frame_range_is_clipped(rate):
     truth = frames.parse_plant_truth(CODEC, p.emit()[1][1])
     assert truth.joint_rate_rad_s == pytest.approx(math.copysign(32.767, rate), abs=1e-9)
     assert truth.joint_angle_rad == pytest.approx(0.1, abs=1e-3)
+
+
+def test_truth_torques_of_a_batch_clip_each_run_to_the_frame_range():
+    tau_s = np.array([-40.0, 0.5, 40.0, -3.0])
+    ts, ext = truth_torques(equilibrium_state(PARAMS, tau_s), PARAMS, np.array([1.0, -50.0, 50.0, 0.0]), 32.767)
+    assert ts == pytest.approx([-32.767, 0.5, 32.767, -3.0], abs=1e-9)
+    assert ext.tolist() == [1.0, -32.767, 32.767, 0.0]
