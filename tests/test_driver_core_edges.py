@@ -11,10 +11,10 @@ import math
 
 import pytest
 
-from bench.control import RateEstimator, ResClfQp, theta_delta_from_counts
+from bench.control import PdDobTorque, RateEstimator, ResClfQp, theta_delta_from_counts
 from bench.driver.core import DISABLED, ENABLED, FAULT, FRESH_SLACK_S, DriverConfig, DriverCore
 from bench.protocol import Codec, frames
-from test_driver_core import CPR, DT, Bench, command_of, counts_for, enabled_bench, no_command
+from test_driver_core import CPR, DT, Bench, command_of, counts_for, enabled_bench, flip, no_command
 
 CODEC = Codec.load()
 ID_TEL = CODEC.frame_id("DriverTelemetry", 1)
@@ -527,3 +527,111 @@ def test_refused_control_frames_are_each_counted():
     for _ in range(2):
         assert b.d.on_frame(fid, bytes(bad), 0.0) == []
     assert b.d.decode_errors == 2
+
+
+# ------------------------------------------------------------------ the law as the driver runs it
+def test_after_disable_a_feedforward_driver_extrapolates_no_setpoint_at_all():
+    # setpoints 5 ticks apart (the realtime extrapolation may reach 5 ticks), then DISABLE forgets the
+    # setpoint: at rest at theta 0 the CLF of "no setpoint" is exactly 0 however long since the last one
+    b = enabled_bench(tau_d=1.0, config=DriverConfig(feedforward=True, telemetry_decimation=1))
+    for n in range(1, 6):
+        b.enc(n * DT)
+    b.sp(5 * DT, 1.0, 50.0, 2000.0)
+    b.ctl(5 * DT, "DISABLE")
+    for n in range(6, 12):
+        out = b.enc(n * DT)
+        assert (command_of(out).tau_m_nm, telemetry(out).v) == (0.0, 0.0), n
+
+
+def test_a_pd_dob_driver_feeds_its_observer_the_command_it_sent():
+    cfg = DriverConfig(controller_kind=2, telemetry_decimation=1)
+    ref = PdDobTorque(cfg.J_kgm2, cfg.b_nms, cfg.k_nm_per_rad, cfg.pd_kp, cfg.pd_kd, cfg.tau_max, cfg.dob_cutoff_hz, DT)
+    est = RateEstimator(DT, cfg.rate_cutoff_hz)
+    b = Bench(cfg)
+    for n in range(24):
+        if n == 12:
+            b.ctl(n * DT, "ENABLE")  # before it the driver holds zero torque: the observer is told 0
+        th = 0.0002 * n
+        theta = theta_of(th)
+        want = ref.solve(theta, est.update(theta), 2.0)
+        sent = want.tau_m if n >= 12 else 0.0
+        ref.applied(sent)
+        b.sp(n * DT, 2.0)
+        got = command_of(b.enc(n * DT, theta=th)).tau_m_nm
+        assert got == pytest.approx(sent, abs=1e-3), n
+
+
+def test_every_param_frame_refused_as_bad_is_counted():
+    b = Bench()
+    for k in range(3):
+        fid, data = b.par_frame("EPS_INV", 500.0)
+        ack = frames.parse_param_ack(CODEC, b.d.on_frame(fid, flip(data, 0), 0.0)[0][1])
+        assert ack.result == "BAD_FRAME" and b.d.param_rejected == k + 1
+    assert b.heartbeat(0.0).rejected_frames == 3
+
+
+def test_every_session_request_refused_while_enabled_is_counted_logged_and_answered_with_a_heartbeat():
+    b = enabled_bench(tau_d=1.0)
+    before = b.d.control_rejected
+    for k in range(3):
+        t = 0.015 + k * 1e-3
+        out = b.send(frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=1, session=40 + k), t)
+        assert [fid for fid, _ in out] == [ID_HB] and frames.parse_heartbeat(CODEC, out[0][1]).state == ENABLED
+        assert b.d.control_rejected == before + k + 1
+        assert b.d.events[-1] == (t, "session_refused", {"state": ENABLED})
+    assert b.d.poll(0.025) == []  # the last heartbeat went out at 0.017: the next is due at 0.037
+
+
+# ------------------------------------------------------------------ sessions and node ids
+@pytest.mark.parametrize("first, grants", [
+    (0x5EA1, [0x5EA1, 0x5EA2, 0x5EA3]),
+    (0x12FF, [0x12FF, 0x1301, 0x1302]),  # a low byte of 0 means "no session": skipped
+    (0x1200, [0x1201, 0x1202, 0x1203]),
+    (0xFFFF, [0xFFFF, 0x0001, 0x0002]),  # modulo 2^16, and 0x0000 skipped
+    (0x10005, [0x0005, 0x0006, 0x0007]),
+])
+def test_sessions_are_granted_from_first_session_on_skipping_a_zero_low_byte(first, grants):
+    b = Bench(DriverConfig(first_session=first), open_session=False)
+    got = [b.open(0.001 * k, tag=10 + k) for k in range(3)]
+    assert got == grants
+    opened = [ev for ev in b.d.events if ev[1] == "session_opened"]
+    assert opened == [(0.001 * k, "session_opened", {"session": s, "request_tag": 10 + k}) for k, s in enumerate(grants)]
+
+
+def test_a_driver_of_another_node_grants_and_beats_on_its_ids_and_ignores_its_own_frames():
+    d = DriverCore(CODEC, DriverConfig(node_id=3))
+    out = d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=3, session=9), 0.0)
+    assert [fid for fid, _ in out] == [CODEC.frame_id("SessionGrant", 3), CODEC.frame_id("Heartbeat", 3)]
+    assert frames.parse_session_grant(CODEC, out[0][1]).request_tag == 9
+    for name in ("MotorCommand", "ParamAck", "DriverTelemetry", "Heartbeat"):  # its own, seen on the bus
+        assert d.on_frame(CODEC.frame_id(name, 3), bytes(8), 0.0) == []
+    assert d.foreign_frames == 0
+    d.on_frame(CODEC.frame_id("MotorCommand", 1), bytes(8), 0.0)  # another driver's
+    assert d.foreign_frames == 1
+
+
+def test_in_lockstep_a_driver_without_a_session_answers_no_encoder_frame():
+    b = Bench(DriverConfig(lockstep_period_ticks=5), open_session=False)
+    assert all(b.enc(n * DT) == [] for n in range(7))  # no setpoint can arrive: every tick waits
+    b.open(7 * DT)
+    b.sp(7 * DT, 1.0)
+    assert command_of(b.enc(8 * DT)).echo_seq == 7  # positive control: with its setpoint it answers
+
+
+def test_the_driver_exposes_the_controller_and_estimator_it_runs():
+    d = DriverCore(CODEC, DriverConfig(controller_kind=2))
+    assert isinstance(d.controller, PdDobTorque) and d.controller is d.law.ctrl
+    assert isinstance(d.estimator, RateEstimator) and d.estimator is d.law.estimator
+
+
+def test_a_driver_of_another_node_takes_the_setpoints_of_its_node():
+    d = DriverCore(CODEC, DriverConfig(node_id=3))
+    out = d.on_frame(*frames.driver_control(CODEC, "OPEN_SESSION", 0, node_id=3, session=9), 0.0)
+    session = frames.parse_session_grant(CODEC, out[0][1]).session
+    d.on_frame(*frames.torque_setpoint(CODEC, 2.0, 0.0, 0.0, 0, node_id=3, session=session), 0.0)
+    d.on_frame(*frames.encoder_feedback(CODEC, 0, 0, 0, 0, node_id=3), 0.0)
+    d.on_frame(*frames.driver_control(CODEC, "ENABLE", 1, node_id=3, session=session), 0.0)
+    out = d.on_frame(*frames.encoder_feedback(CODEC, 1, 0, 0, 1, node_id=3), DT)
+    cmd = frames.parse_motor_command(CODEC, [b for fid, b in out if fid == CODEC.frame_id("MotorCommand", 3)][0])
+    assert d.rejected_frames == 0 and cmd.enabled and cmd.active
+    assert cmd.tau_m_nm == pytest.approx(qp().solve(0.0, 0.0, 2.0).tau_m, abs=1e-3)

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
-from plant_emulator.core import PlantConfig, PlantCore
+from plant_emulator.core import PlantConfig, PlantCore, truth_torques
 from plant_emulator.disturbances import DisturbanceSet
 from plant_emulator.encoders import Encoder
 from plant_emulator.integrator import rk4_step
 from plant_emulator.models import (
     LockedParams,
+    equilibrium_state,
     WeightedLinkParams,
     joint_state,
     locked_output,
@@ -502,3 +504,27 @@ def test_largest_applied_torque_is_kept():
     for i, tau in enumerate((1.0, -3.5, 2.0, 3.5)):
         p.on_frame(*frames.motor_command(CODEC, tau, 0, i), 0.0)
     assert p.tau_applied_max_nm == 3.5
+
+
+@pytest.mark.parametrize("tau, applied", [(0.8, 0.5), (-0.8, -0.5)])
+def test_command_beyond_a_rig_limit_below_one_nm_is_clamped_to_the_limit_of_its_sign(tau, applied):
+    p = make(tau_limit_nm=0.5)
+    p.emit()
+    p.on_frame(*frames.motor_command(CODEC, tau, 0, 0), 0.0)
+    assert p.tau_m == applied and p.torque_limit_violations == 1
+
+
+@pytest.mark.parametrize("rate", [50.0, -50.0])
+def test_truth_joint_rate_beyond_the_frame_range_is_clipped(rate):
+    p = make(params=WeightedLinkParams())
+    p.x = (0.1, rate, 0.1, rate)  # the link swinging faster than the JointRate field can say
+    truth = frames.parse_plant_truth(CODEC, p.emit()[1][1])
+    assert truth.joint_rate_rad_s == pytest.approx(math.copysign(32.767, rate), abs=1e-9)
+    assert truth.joint_angle_rad == pytest.approx(0.1, abs=1e-3)
+
+
+def test_truth_torques_of_a_batch_clip_each_run_to_the_frame_range():
+    tau_s = np.array([-40.0, 0.5, 40.0, -3.0])
+    ts, ext = truth_torques(equilibrium_state(PARAMS, tau_s), PARAMS, np.array([1.0, -50.0, 50.0, 0.0]), 32.767)
+    assert ts == pytest.approx([-32.767, 0.5, 32.767, -3.0], abs=1e-9)
+    assert ext.tolist() == [1.0, -32.767, 32.767, 0.0]
