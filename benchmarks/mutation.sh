@@ -16,7 +16,7 @@ if [ ! -x "$MUTMUT" ]; then
   exit 2
 fi
 DEFAULT=(bench/control/resclf.py bench/protocol/codec.py plant_emulator/core.py bench/report/metrics.py
-         bench/driver/core.py bench/driver/law.py bench/protocol/e2e.py)
+         bench/driver/core.py bench/driver/law.py bench/protocol/e2e.py bench/protocol/layout.py)
 [ $# -gt 0 ] || set -- "${DEFAULT[@]}"
 
 names=()
