@@ -136,6 +136,8 @@ def signal_spec(sig: Any, msg_name: str) -> SignalSpec:
         raise ProtocolError(f"{msg_name}: float signal {sig.name} must have scale 1 and offset 0")
     if sig.is_multiplexer or sig.multiplexer_ids:
         raise ProtocolError(f"{msg_name}: multiplexed signal {sig.name} is not supported")
+    if sig.scale == 0:  # cantools loads it without a range; every encode would divide by zero
+        raise ProtocolError(f"{msg_name}: signal {sig.name} has scale 0: no value can be encoded")
     rmin, rmax = raw_limits(sig, msg_name)
     choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
     return SignalSpec(
