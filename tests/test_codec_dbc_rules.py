@@ -147,6 +147,7 @@ def test_two_messages_of_one_message_class_are_refused():
     ("BO_ 2147483697 Ext: 8 A", r"Ext \(0x031\): not a standard 11-bit ID"),  # extended, even if small
     ("BO_ 49 Short: 4 A", r"Short \(0x031\): length 4, every frame must be 8 bytes"),
     ("BO_ 50 Node2: 8 A", r"Node2 \(0x032\): DBC IDs must be given for node id 1"),
+    ("BO_ 2047 Top: 8 A", r"Top \(0x7ff\): DBC IDs must be given for node id 1"),  # 11-bit: the node is wrong
 ])
 def test_ids_and_lengths_outside_the_protocol_are_refused(bo, match):
     _refused(dbc(messages=_PLAIN + _PROT + bo + '\n SG_ X : 0|8@1+ (1,0) [0|255] "" B\n\n'), match)
@@ -400,3 +401,34 @@ def test_signal_range_of_a_signal_without_one_is_refused_naming_it():
     assert c.signal_range("Mix", "Off") == (-20.0, 107.5)
     with pytest.raises(ProtocolError, match=r"^Mix\.Free: the DBC gives it no range$"):
         c.signal_range("Mix", "Free")
+
+
+# ------------------------------------------------------------------ E2E names in an unprotected message
+_LOG = ('BO_ 161 Log: 8 A\n SG_ CRC : 0|8@1+ (1,0) [0|200] "" B\n'
+        ' SG_ AliveCounter : 8|4@1+ (1,0) [0|15] "" B\n SG_ X : 16|8@1+ (1,0) [0|255] "" B\n\n')
+
+
+def test_an_unprotected_message_treats_signals_named_crc_and_alivecounter_as_its_own():
+    """Without an E2EDataId, CRC and AliveCounter are ordinary signals: given, checked, named."""
+    c = Codec.from_string(dbc(messages=_PLAIN + _PROT + _LOG))
+    assert not c.messages["Log"].protected
+    fid, data = c.encode("Log", {"CRC": 9, "AliveCounter": 3, "X": 4})
+    assert fid == 161 and data[:3] == bytes((9, 3, 4)) and c.decode(fid, data).signals == {"CRC": 9, "AliveCounter": 3, "X": 4}
+    with pytest.raises(ProtocolError, match=r"^Log \(0x0a1\): missing signal\(s\) CRC$"):
+        c.encode("Log", {"AliveCounter": 3, "X": 4})
+    with pytest.raises(ProtocolError, match=r"^Log \(0x0a1\): signal CRC: value 201 is above the maximum 200$"):
+        c.encode("Log", {"CRC": 201, "AliveCounter": 3, "X": 4})
+
+
+def test_the_codec_keeps_the_cantools_database_it_was_built_from():
+    c = Codec.from_string(dbc())
+    assert c.db.get_message_by_name("Mix").frame_id == 17  # what benchmarks/bench_protocol.py reads
+    assert [m.name for m in c.db.messages] == list(c.messages)
+
+
+def test_reference_encode_is_strict_about_the_dbc_range_inside_the_raw_field():
+    c = Codec.from_string(dbc())
+    base = {"Off": 0.0, "Free": 0, "Neg": 0.0, "Part": 5, "F": 0.0}
+    assert c.reference_encode("Mix", base) == c.encode("Mix", base)[1]  # positive control: the range's top
+    with pytest.raises(ProtocolError, match=r"^Mix \(0x011\): "):
+        c.reference_encode("Mix", {**base, "Part": 6})  # raw 6 fits the 4-bit field, not [-3, 5]
