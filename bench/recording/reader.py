@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Message
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 
 from bench.errors import RecordingError
 from bench.recording.frame import RawFrame
@@ -86,19 +89,38 @@ def read_recording(path: str | Path) -> Recording:
 
 
 class StreamedFrames:
-    """The frames of a finished recording, read from the file each time they are iterated (a
-    recording of any length judged without holding its frames in memory)."""
+    """The frames of a recording, read from the file each time they are iterated (a recording of any
+    length judged without holding its frames in memory): chunk by chunk in file order, which is the
+    order they were recorded in. The file may still be open for writing (flushed, not finished): the
+    frames up to its last complete record are read."""
 
     def __init__(self, path: Path, topic: str) -> None:
         self.path, self.topic = path, topic
 
-    def __iter__(self):
-        with self.path.open("rb") as fh:
-            for _schema, _channel, msg in make_reader(fh).iter_messages(topics=[self.topic], log_time_order=False):
-                if self.topic == CAPTURE_TOPIC:
-                    yield from unpack_capture(msg.data)
-                else:
-                    yield _raw_frame(msg)
+    def __iter__(self) -> Iterator[RawFrame]:
+        for msg in iter_topic_messages(self.path, self.topic):
+            if self.topic == CAPTURE_TOPIC:
+                yield from unpack_capture(msg.data)
+            else:
+                yield _raw_frame(msg)
+
+
+def iter_topic_messages(path: Path, topic: str) -> Iterator[Any]:
+    """The messages of one topic in file order, one chunk in memory at a time.
+
+    (The mcap library's indexed reader, even without log-time order, queues every message of the file
+    before it yields the first: 228 MB for a 40 s offline recording.) A file cut after its last
+    complete record (one being written, flushed) ends there."""
+    channels: set[int] = set()
+    with path.open("rb") as fh:
+        try:
+            for record in StreamReader(fh, skip_magic=False).records:
+                if isinstance(record, Channel) and record.topic == topic:
+                    channels.add(record.id)
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    yield record
+        except EndOfFile:
+            return
 
 
 def stream_recording(path: str | Path) -> Recording:
