@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,11 +17,12 @@ from bench.errors import RecordingError
 from bench.profiles import Limit, Profile, load_profile_text
 from bench.protocol import Codec
 from bench.recording.metadata import DBC_ATTACHMENT, PROFILE_ATTACHMENT
-from bench.recording.reader import Recording, stream_recording
-from bench.recording.writer import RunWriter
+from bench.recording.reader import Recording, StreamedFrames, stream_recording
+from bench.recording.writer import CAPTURE_TOPIC, RAW_TOPIC, RunWriter
+from bench.report.accumulate import MetricsAccumulator, SeriesTotals
 from bench.report.metrics import compute_metrics
-from bench.report.plots import plot_run
-from bench.report.series import RunSeries, extract_series
+from bench.report.plots import PlotSeries, plot_run
+from bench.report.series import CHUNK_TICKS, LAG_TICKS, RunSeries, iter_series, join_series
 
 TIMING_EVENT = "timing"
 #: realtime runs (see bench/runner/run.py): a loop gap of a node (``process``, ``t_run_s`` from the
@@ -135,10 +137,16 @@ def _text(rec: Recording, name: str, blob: bytes) -> str:
 
 
 def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSeries:
-    """Per-tick series of a recording."""
+    """Per-tick series of a recording (the whole run in memory; the judge walks :func:`recording_chunks`)."""
+    return join_series(list(recording_chunks(rec, profile, codec)))
+
+
+def recording_chunks(rec: Recording, profile: Profile, codec: Codec, *, chunk_ticks: int = CHUNK_TICKS,
+                     lag_ticks: int = LAG_TICKS) -> Iterator[RunSeries]:
+    """The recording's per-tick series in chunks of at most ``chunk_ticks`` samples (:func:`iter_series`)."""
     lockstep = rec.run.get("mode") in ("offline", "lockstep")
-    return extract_series(
-        rec,
+    return iter_series(
+        rec.frames,
         codec,
         rate_hz=profile.controller.rate_hz,
         k_nm_per_rad=profile.controller.model.k_nm_per_rad,
@@ -146,55 +154,86 @@ def recording_series(rec: Recording, profile: Profile, codec: Codec) -> RunSerie
         duration_s=profile.duration_s,
         setpoint_period_ticks=profile.setpoint_decimation if lockstep else None,
         feedforward_period_ticks=profile.setpoint_decimation if profile.controller.feedforward else None,
+        chunk_ticks=chunk_ticks,
+        lag_ticks=lag_ticks,
     )
 
 
-def judge_recording(path: str | Path, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
+#: called with each chunk of the judged series, in order, while a recording is judged (e.g. to write
+#: per-tick topics from it)
+ChunkHook = Callable[[RunSeries], None]
+
+
+def judge_recording(path: str | Path, *, png: str | Path | None = None, profile: Profile | None = None,
+                    on_chunk: ChunkHook | None = None) -> Report:
     """Judge one recording against its profile's limits; write the plot to ``png`` if given.
 
     ``profile``: judge against this profile (its signal and limits) instead of the attached one, e.g.
     to check that a run recorded with a modified profile did follow the shipped one."""
-    return judge_run(stream_recording(path), png=png, profile=profile)
+    return judge_run(stream_recording(path), png=png, profile=profile, on_chunk=on_chunk)
 
 
-def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile | None = None) -> Report:
-    """Judge a recording (read from a file, or the frames a run just recorded)."""
+def judge_run(rec: Recording, *, png: str | Path | None = None, profile: Profile | None = None,
+              on_chunk: ChunkHook | None = None, chunk_ticks: int = CHUNK_TICKS,
+              lag_ticks: int = LAG_TICKS) -> Report:
+    """Judge a recording (read from a file, or the frames a run just recorded), its series walked in
+    chunks: memory stays flat with the run's length (:mod:`bench.report.accumulate`). ``on_chunk``
+    sees every chunk of the series; the plot decimates a run longer than ``PLOT_SAMPLES`` samples."""
     profile = profile or recording_profile(rec)
     codec = recording_codec(rec)
-    series = recording_series(rec, profile, codec)
+    acc = MetricsAccumulator(profile.setpoint.signal, duration_s=profile.duration_s,
+                             setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s,
+                             n_ticks_bound=profile.n_ticks)
+    plot = PlotSeries() if png is not None else None
+    for chunk in recording_chunks(rec, profile, codec, chunk_ticks=chunk_ticks, lag_ticks=lag_ticks):
+        acc.add(chunk)
+        if plot is not None:
+            plot.add(chunk)
+        if on_chunk is not None:
+            on_chunk(chunk)
     timing: dict[str, Any] = {}
     for _t, ev in rec.events:
         if ev.get("kind") == TIMING_EVENT:
             timing.update({k: v for k, v in ev.items() if k != "kind"})
-    report = judge_series(series, profile, mode=rec.run.get("mode", "unknown"), timing=timing)
+    report = finish_report(acc.result(), acc.totals, profile, mode=rec.run.get("mode", "unknown"), timing=timing)
     metrics = report.metrics
-    if png is not None:
-        plot_run(series, png, title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
+    if plot is not None:
+        plot_run(plot.series(), png,
+                 title=f"{profile.name} ({metrics['mode']}, 1/eps = {profile.controller.eps_inv:g})")
     if metrics["mode"] not in REALTIME_MODES:
         return report
-    metrics.update(realtime_figures(rec, series, profile))
+    metrics.update(realtime_figures(rec, acc.totals, profile))
     budget, reason = realtime_verdict(metrics, profile, rec.events)
     return Report(report.profile, metrics, report.results, budget, reason)
 
 
 def judge_series(series: RunSeries, profile: Profile, *, mode: str,
                  timing: dict[str, Any] | None = None) -> Report:
-    """A run's metrics from its series and the verdict on its profile's limits (the coverage limit
-    included): the one finishing step of the recording judge and of the batch (:mod:`bench.sim.batch`).
+    """A run's metrics from its whole series and the verdict on its profile's limits (the coverage
+    limit included): the batch's finishing step (:mod:`bench.sim.batch`), and the reference the
+    chunked judge (:func:`judge_run`) equals.
 
     ``timing``: the run's timing figures (the ``timing`` event of a recording), merged into the metrics.
     """
     metrics = compute_metrics(series, profile.setpoint.signal, duration_s=profile.duration_s,
                               setpoint_period_ticks=profile.setpoint_decimation, dt_s=profile.controller.dt_s)
+    totals = SeriesTotals(int(len(series.t_s)), series.tick0, series.order_misses, series.bad_frames,
+                          series.rejected_by_node)
+    return finish_report(metrics, totals, profile, mode=mode, timing=timing)
+
+
+def finish_report(metrics: dict[str, Any], totals: SeriesTotals, profile: Profile, *, mode: str,
+                  timing: dict[str, Any] | None = None) -> Report:
+    """The metrics with the run's timing, frame counts, mode and coverage, judged on the limits."""
     metrics.update(timing or {})
-    metrics.update(frame_counts(series, metrics))
+    metrics.update(frame_counts(totals, metrics))
     metrics["mode"] = mode
     # the share of the profile's duration the recording covers (a cut-off or aborted run falls short)
-    metrics["coverage"] = min(1.0, len(series.t_s) / profile.n_ticks) if profile.n_ticks else 0.0
+    metrics["coverage"] = min(1.0, totals.n_samples / profile.n_ticks) if profile.n_ticks else 0.0
     return judge_metrics(metrics, profile.limits + (COVERAGE_LIMIT,), profile.name)
 
 
-def frame_counts(series: RunSeries, timing: dict[str, Any]) -> dict[str, Any]:
+def frame_counts(series: SeriesTotals | RunSeries, timing: dict[str, Any]) -> dict[str, Any]:
     """``bad_frames``: frames refused as corrupt (E2E, length, sequence, decoding, values) by a node or
     seen corrupt on the bus: 0 in a clean run. ``stale_commands``: intact motor commands that came
     after their tick (a realtime run's late answers). The children's own split (in the timing event)
@@ -209,7 +248,7 @@ def frame_counts(series: RunSeries, timing: dict[str, Any]) -> dict[str, Any]:
             "stale_commands": int(stale or 0)}
 
 
-def realtime_figures(rec: Recording, series: RunSeries, profile: Profile) -> dict[str, Any]:
+def realtime_figures(rec: Recording, series: SeriesTotals, profile: Profile) -> dict[str, Any]:
     """The run's real-time figures over its judged window, from the recording's events.
 
     ``deadline_miss_pct``: share of the judged ticks whose command the plant had not received when
@@ -219,7 +258,7 @@ def realtime_figures(rec: Recording, series: RunSeries, profile: Profile) -> dic
     period, from the profile's start to the end of the stream (count and time summed over the
     processes; the share is that of the most stalled process).
     """
-    n = int(len(series.t_s))
+    n = int(series.n_samples)
     out: dict[str, Any] = {}
     ranges = None
     window_s = math.nan
@@ -300,13 +339,18 @@ def _fmt(v: float) -> str:
 
 
 def judge_and_close(writer: RunWriter, metadata: dict, attachments: dict, *,
-                    png: str | Path | None = None) -> Report:
-    """Judge what ``writer`` recorded (kept in memory), write the report into ``/metrics``, close the file."""
-    rec = Recording(writer.path or Path("<stream>"), writer.kept_frames or [], writer.kept_events, metadata,
-                    {k: v[1] for k, v in attachments.items()}, None)
+                    png: str | Path | None = None, on_chunk: ChunkHook | None = None) -> Report:
+    """Judge what ``writer`` recorded, read back from its file (flushed, still open: nothing of the
+    run is kept in memory), write the report into ``/metrics``, close the file."""
     report = None
     try:
-        report = judge_run(rec, png=png)
+        if writer.path is None:
+            raise RecordingError("judge_and_close: the writer records to a stream, not a file: nothing to read back")
+        writer.flush()
+        topic = CAPTURE_TOPIC if writer.capture_frames else RAW_TOPIC
+        rec = Recording(writer.path, StreamedFrames(writer.path, topic), writer.kept_events, metadata,  # type: ignore[arg-type]
+                        {k: v[1] for k, v in attachments.items()}, None)
+        report = judge_run(rec, png=png, on_chunk=on_chunk)
     finally:
         writer.close(report.as_dict() if report is not None else None)
     return report

@@ -98,7 +98,7 @@ def simulate(profile: Profile, output: str | Path, *, codec: Codec | None = None
     driver = DriverCore(codec, DriverConfig(control_rate_hz=profile.controller.rate_hz))
     bench = _BenchListener(codec)
     bf = BenchFrames(codec, profile)
-    writer = RunWriter(out_path, codec=codec, metadata=meta, attachments=attachments, keep_frames=True)
+    writer = RunWriter(out_path, codec=codec, metadata=meta, attachments=attachments)
     bus = InProcessBus({"bench": bench, "driver": driver, "plant": plant}, writer)
     try:
         run_sequence(bus, bench, driver, plant, bf, profile, writer)
