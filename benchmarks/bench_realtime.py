@@ -15,6 +15,8 @@ Default: side by side in one run, on the host-local bus (or -i/-c):
     python benchmarks/bench_realtime.py --discrimination [--n 10]   # PASS/FAIL/INVALID per profile
     python benchmarks/bench_realtime.py --soak 600                   # RSS, misses per minute, stalls
     python benchmarks/bench_realtime.py --costs                      # CPU per tick of each process's work
+    python benchmarks/bench_realtime.py --memory [--memory-runs offline:10,offline:600,lockstep:10,lockstep:120]
+        # max RSS of the bench process, short vs long runs side by side, and how long finishing took
 """
 
 from __future__ import annotations
@@ -245,6 +247,56 @@ def soak(args, tmp: Path) -> None:
               f"({100 * per_min.get(minute, 0) / 300000:.2f} %), {stalls.get(minute, 0)} stalls")
 
 
+def _memory_child(mode: str, seconds: float, out: Path, interface, channel, q) -> None:
+    """One ``sine`` of ``seconds`` (offline ``simulate``, or ``run_on_bus`` in ``mode``) in its own
+    process: its max RSS, the wall time, and (bus runs) the time from the end of the stream to the
+    recording finished and from then to the verdict."""
+    import resource
+
+    t0 = time.monotonic()
+    if mode == "offline":
+        from bench.sim.offline import simulate
+
+        rep = simulate(load_profile("sine", [f"duration_s={seconds}"]), out).report
+        verdict, finished_s = rep.verdict, None
+    else:
+        last = [t0]  # the last progress report of the stream: its end, as near as the bench sees it
+
+        def hook(frac: float, _pids) -> None:
+            last[0] = time.monotonic()
+
+        prof = load_profile("sine", [f"duration_s={seconds}"])
+        o = run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode,
+                                        hook=hook))
+        verdict, finished_s = o.verdict, (o.finished_s, time.monotonic() - last[0])
+    wall_s = time.monotonic() - t0
+    q.put((verdict, finished_s, wall_s, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))
+
+
+def memory(args, tmp: Path) -> None:
+    """Max RSS of the bench process for short and long runs of each mode, each in a fresh process."""
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} host {os.uname().nodename} {os.cpu_count()} CPUs, "
+          f"loadavg {open('/proc/loadavg').read().split()[:3]}")
+    print("finished: from the end of the stream to the recording closed (realtime: the bench's own figure); "
+          "verdict: from the stream's last progress report to the judged, amended recording")
+    print(f"{'mode':9s} {'duration':>9s} {'ticks':>8s} {'verdict':8s} {'max RSS':>9s} {'vs first':>9s} "
+          f"{'finished':>9s} {'verdict':>9s} {'wall':>8s}")
+    first: dict[str, float] = {}
+    for item in args.memory_runs.split(","):
+        mode, seconds = item.split(":")
+        q = mp.Queue()
+        out = tmp / f"mem-{mode}-{seconds}.mcap"
+        p = mp.Process(target=_memory_child, args=(mode, float(seconds), out, args.interface, args.channel, q))
+        p.start()
+        verdict, finished_s, wall_s, rss_mb = q.get()
+        p.join()
+        base = first.setdefault(mode, rss_mb)
+        fin = " ".join(f"{x:8.2f}s" if x is not None else f"{'-':>9s}" for x in (finished_s or (None, None)))
+        print(f"{mode:9s} {float(seconds):8.0f}s {int(float(seconds) * 5000):8d} {verdict:8s} {rss_mb:7.1f}MB "
+              f"{rss_mb - base:+8.1f}MB {fin} {wall_s:7.1f}s", flush=True)
+        out.unlink(missing_ok=True)
+
+
 def _best_us(fn, n: int = 2000, repeat: int = 5) -> float:
     """Microseconds per call of ``fn`` (the best of ``repeat`` batches: the least disturbed by the host)."""
     best = float("inf")
@@ -344,6 +396,9 @@ def main() -> None:
     ap.add_argument("--profiles", default=",".join(p for p in SHIPPED if p in list_profiles()))
     ap.add_argument("--soak", type=float, default=None, metavar="SECONDS")
     ap.add_argument("--costs", action="store_true", help="CPU per tick of each process's work")
+    ap.add_argument("--memory", action="store_true", help="max RSS of short vs long runs, side by side")
+    ap.add_argument("--memory-runs", default="offline:10,offline:600,lockstep:10,lockstep:120",
+                    help="--memory: mode:seconds,... (modes: offline, lockstep, realtime)")
     ap.add_argument("-i", "--interface")
     ap.add_argument("-c", "--channel")
     args = ap.parse_args()
@@ -354,6 +409,8 @@ def main() -> None:
         discrimination(args, tmp)
     elif args.soak:
         soak(args, tmp)
+    elif args.memory:
+        memory(args, tmp)
     else:
         side_by_side(args, tmp)
 
