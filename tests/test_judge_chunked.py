@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from bench.profiles import Step, load_profile
-from bench.recording.reader import stream_recording
+from bench.recording.reader import Recording, stream_recording
 from bench.report.accumulate import MetricsAccumulator
 from bench.report.judge import (REALTIME_MODES, TIMING_EVENT, SeriesTotals, judge_recording, judge_run,
                                 judge_series, realtime_figures, realtime_verdict, recording_chunks,
@@ -72,10 +72,21 @@ def _assert_same_judgement(rec, **chunking):
     assert chunked.invalid_reason == reason
 
 
+class _Recordings(dict):
+    """Offline recordings of the shipped profiles, each simulated when first asked for."""
+
+    def __init__(self, root):
+        super().__init__()
+        self.root = root
+
+    def __missing__(self, name):
+        self[name] = simulate(load_profile(name), self.root / f"{name}.mcap").path
+        return self[name]
+
+
 @pytest.fixture(scope="module")
 def offline_recordings(tmp_path_factory):
-    root = tmp_path_factory.mktemp("offline")
-    return {name: simulate(load_profile(name), root / f"{name}.mcap").path for name in SHIPPED}
+    return _Recordings(tmp_path_factory.mktemp("offline"))
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -170,7 +181,7 @@ def test_step_metrics_merge_across_every_chunk_boundary():
     y = np.where(t < 0.1, 0.0, 10.0) + np.where((t > 0.12) & (t < 0.16), 1.0, 0.0) + np.where(t == 0.22, -0.5, 0.0)
     y[np.isclose(t, 0.22)] = 9.5
     tau_m = np.where(np.arange(40) % 3 == 0, 0.0, 1.0 + 0.01 * np.arange(40))
-    tau_m[[5, 23, 30]] = math.nan
+    tau_m[[5, 24, 30]] = math.nan  # not the sample after the last excursion (23): its side is decided last
     _assert_chunked_equals_whole(_series(t, np.where(t >= 0.1, 10.0, 0.0), y, tau_m), Step(amplitude_nm=10.0, t0_s=0.1))
 
 
@@ -178,6 +189,16 @@ def test_a_step_that_never_settles_and_one_that_never_leaves_the_band():
     t = np.arange(12) * 0.1
     _assert_chunked_equals_whole(_series(t, np.full(12, 10.0), np.where(t < 1.05, 9.0, 5.0)), Step(10.0, 0.2))
     _assert_chunked_equals_whole(_series(t, np.full(12, 10.0), np.full(12, 10.0)), Step(10.0, 0.2))
+
+
+def test_the_sample_that_ends_the_transient_falls_on_the_side_floating_point_puts_it():
+    # t0 = 0.07, settled from t = 0.7: 0.07 + (0.7 - 0.07) > 0.7, so that sample counts as transient
+    t = np.arange(12) * 0.1
+    y = np.where(t < 0.65, 5.0, 10.0)
+    tau_m = np.array([1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.0, 2.0, 2.5, 2.0, 3.0])
+    s = _series(t, np.full(12, 10.0), y, tau_m)
+    assert compute_metrics(s, Step(10.0, 0.07))["zero_effort_transient_fraction"] == pytest.approx(3 / 7)  # 0.1-0.7: 0.1, 0.3, 0.7 zero
+    _assert_chunked_equals_whole(s, Step(10.0, 0.07))
 
 
 def test_p95_and_error_figures_equal_whole_series_ones():
@@ -214,3 +235,40 @@ def test_setpoint_fidelity_and_missing_setpoints_merge():
     assert ref["setpoints_missing"] == 3
     for size in (1, 2, 3, 40):
         assert _chunked(s, sig, size, **kw) == ref
+
+
+def _late_and_early_commands(frames, codec):
+    """The frames with some motor commands heard late (after up to 3 more ticks' encoder frames) and
+    some early (before the encoder frame they answer), as a realtime recorder may hear them."""
+    out, held = [], []  # held: [frames still to pass, frame]
+    n_cmd = 0
+    for fr in frames:
+        name = codec.decode(fr.arbitration_id, fr.data).name if fr.arbitration_id < 0x800 else ""
+        if name == "MotorCommand":
+            n_cmd += 1
+            if n_cmd % 7 == 0:
+                held.append([1 + n_cmd % 4, fr])  # late by 1-4 encoder frames
+                continue
+            if n_cmd % 11 == 0 and out and codec.decode(out[-1].arbitration_id, out[-1].data).name == "EncoderFeedback":
+                out.insert(len(out) - 1, fr)  # early: before the encoder frame it answers
+                continue
+        out.append(fr)
+        if name == "EncoderFeedback":
+            for h in held:
+                h[0] -= 1
+            out.extend(h[1] for h in held if h[0] <= 0)
+            held = [h for h in held if h[0] > 0]
+    return out + [h[1] for h in held]
+
+
+def test_commands_heard_late_or_early_count_the_same_in_chunks(offline_recordings):
+    src = stream_recording(offline_recordings["step"])
+    codec = recording_codec(src)
+    frames = _late_and_early_commands(list(src.frames), codec)
+    rec = Recording(src.path, frames, src.events, src.metadata, src.attachments, None, src.topics)
+    whole, _ = _whole_report(rec)
+    series = recording_series(rec, recording_profile(rec), codec)
+    assert series.order_misses > 50 and whole.metrics["ticks_without_command"] == 0  # late, not lost
+    _assert_same_judgement(rec, **SMALL)
+    chunks = list(recording_chunks(rec, recording_profile(rec), codec, **SMALL))
+    assert sum(c.order_misses for c in chunks) == series.order_misses
