@@ -107,16 +107,9 @@ class _Moments:
     zeros: int = 0
 
     def add(self, x: np.ndarray) -> None:
-        if not x.size:
-            return
-        n_b, mean_b = int(x.size), float(np.mean(x))
-        m2_b = float(np.sum((x - mean_b) ** 2))
-        n = self.n + n_b
-        d = mean_b - self.mean
-        self.mean += d * n_b / n
-        self.m2 += m2_b + d * d * self.n * n_b / n
-        self.n = n
-        self.zeros += int(np.sum(x == 0.0))
+        if x.size:
+            mean = float(np.mean(x))
+            self.merge(_Moments(int(x.size), mean, float(np.sum((x - mean) ** 2)), int(np.sum(x == 0.0))))
 
     def merge(self, other: _Moments) -> None:
         if other.n == 0:
