@@ -22,6 +22,7 @@ from bench.report.judge import (REALTIME_MODES, TIMING_EVENT, SeriesTotals, judg
                                 judge_series, realtime_figures, realtime_verdict, recording_chunks,
                                 recording_codec, recording_profile, recording_series)
 from bench.report.metrics import compute_metrics
+from bench.report.plots import PlotSeries
 from bench.report.series import RunSeries, join_series
 from bench.runner.run import RunOptions, run_on_bus
 from bench.sim.offline import simulate
@@ -272,3 +273,21 @@ def test_commands_heard_late_or_early_count_the_same_in_chunks(offline_recording
     _assert_same_judgement(rec, **SMALL)
     chunks = list(recording_chunks(rec, recording_profile(rec), codec, **SMALL))
     assert sum(c.order_misses for c in chunks) == series.order_misses
+
+
+def test_a_long_plot_is_decimated_keeping_the_largest_error():
+    n = 1000
+    t = np.arange(n) * 1e-3
+    err = 0.01 * np.sin(t * 50)
+    err[617] = 3.0  # one spike
+    s = _series(t, np.zeros(n), err, truth=(t[::10], np.zeros(100), np.zeros(100)))
+    plot = PlotSeries(max_samples=100)
+    for c in _split(s, 37):
+        plot.add(c)
+    out = plot.series()
+    assert out.t_s.size <= 200 and plot.stride > 1
+    assert np.all(np.diff(out.t_s) > 0) and 0.617 in out.t_s and np.max(out.tau_s_nm) == 3.0
+    short = PlotSeries(max_samples=n)
+    for c in _split(s, 37):
+        short.add(c)
+    assert np.array_equal(short.series().t_s, t)  # within its size: the whole series

@@ -123,7 +123,8 @@ def join_series(chunks: list[RunSeries]) -> RunSeries:
     """One series of consecutive chunks of :func:`iter_series` (arrays joined, ``order_misses`` summed,
     the counters of the last chunk)."""
     last = chunks[-1]
-    arrays = {name: np.concatenate([getattr(c, name) for c in chunks]) for name in _ARRAY_FIELDS}
+    arrays = {name: None if getattr(last, name) is None else np.concatenate([getattr(c, name) for c in chunks])
+              for name in _ARRAY_FIELDS}  # (a series built elsewhere may have no setpoint arrays)
     return RunSeries(**arrays, commands_without_encoder=last.commands_without_encoder, source=last.source,
                      bad_frames=last.bad_frames, rejected_by_node=last.rejected_by_node, tick0=last.tick0,
                      order_misses=sum(c.order_misses for c in chunks))
