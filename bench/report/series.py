@@ -317,8 +317,8 @@ class _FrameWalk:
             self.early[seq] = value
             return
         self.cmd_ticks.add(tick)
-        if len(self.cmd_ticks) > 4 * 65536:  # only the previous tick is ever asked for
-            self.cmd_ticks = {t for t in self.cmd_ticks if t > tick - 65536}
+        if len(self.cmd_ticks) > 8192:  # only the previous tick is ever asked for, when the next one comes
+            self.cmd_ticks = {t for t in self.cmd_ticks if t > tick - 4096}
         self.pending.command(tick, value)
 
     def ready(self) -> bool:
