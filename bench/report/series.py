@@ -356,7 +356,7 @@ class _FrameWalk:
         misses = int(np.sum(~prev)) - (1 if self.first_kept and prev.size and not prev[0] else 0)
         if prev.size:
             self.first_kept = False
-        sp_k, sp_v = self.sp.take_in(final)
+        sp_k, sp_v = self.sp.take_in()
         return RunSeries(
             t_s=(ticks - tick0) * dt, tau_d_nm=tau_d, tau_s_nm=tau_s, tau_m_nm=tau_m, active=(flags & 1) != 0,
             saturated=(flags & 2) != 0, truth_t_s=tr[:, 0] - t_first, truth_tau_s_nm=tr[:, 1],
@@ -368,7 +368,7 @@ class _FrameWalk:
     def _telemetry_chunk(self, tr: np.ndarray, te: np.ndarray) -> RunSeries:
         te, tr = te[te[:, 0] < self.end_s], tr[tr[:, 0] < self.end_s]
         t_s = te[:, 0]
-        sp_k, sp_v = self.sp.take_in(True)
+        sp_k, sp_v = self.sp.take_in()
         return RunSeries(
             t_s=t_s, tau_d_nm=te[:, 3], tau_s_nm=te[:, 1], tau_m_nm=np.full(t_s.shape, math.nan),
             active=np.zeros(t_s.shape, bool), saturated=np.zeros(t_s.shape, bool), truth_t_s=tr[:, 0],
@@ -408,8 +408,8 @@ class _Setpoints:
             self.inside_k.append(k)
             self.inside_v.append(v)
 
-    def take_in(self, final: bool) -> tuple[np.ndarray, np.ndarray]:
-        """The setpoints known to be within the profile since the last call (the last call: all)."""
+    def take_in(self) -> tuple[np.ndarray, np.ndarray]:
+        """The setpoints known to be within the profile since the last call."""
         k, v = np.array(self.inside_k, dtype=np.int64), np.array(self.inside_v, dtype=np.float64)
         self.inside_k, self.inside_v = array("q"), array("d")
         return k, v
