@@ -261,14 +261,20 @@ def _memory_child(mode: str, seconds: float, out: Path, interface, channel, q) -
         verdict, finished_s = rep.verdict, None
     else:
         last = [t0]  # the last progress report of the stream: its end, as near as the bench sees it
+        stream_mb = [0.0]  # the largest RSS seen at progress reports while streaming
+
+        sampled = [t0]
 
         def hook(frac: float, _pids) -> None:
-            last[0] = time.monotonic()
+            last[0] = now = time.monotonic()
+            if now - sampled[0] >= 1.0:  # at most once a second
+                sampled[0] = now
+                stream_mb[0] = max(stream_mb[0], _rss_mb())
 
         prof = load_profile("sine", [f"duration_s={seconds}"])
         o = run_on_bus(prof, RunOptions(bus=resolve_bus_config(interface, channel), output=out, mode=mode,
                                         hook=hook))
-        verdict, finished_s = o.verdict, (o.finished_s, time.monotonic() - last[0])
+        verdict, finished_s = o.verdict, (o.finished_s, time.monotonic() - last[0], stream_mb[0])
     wall_s = time.monotonic() - t0
     q.put((verdict, finished_s, wall_s, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))
 
@@ -277,10 +283,11 @@ def memory(args, tmp: Path) -> None:
     """Max RSS of the bench process for short and long runs of each mode, each in a fresh process."""
     print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')} host {os.uname().nodename} {os.cpu_count()} CPUs, "
           f"loadavg {open('/proc/loadavg').read().split()[:3]}")
-    print("finished: from the end of the stream to the recording closed (realtime: the bench's own figure); "
-          "verdict: from the stream's last progress report to the judged, amended recording")
+    print("streaming: the largest RSS at the stream's progress reports (at most one a second); finished: from the end of "
+          "the stream to the recording closed (realtime: the bench's own figure); verdict: from the stream's "
+          "last progress report to the judged, amended recording")
     print(f"{'mode':9s} {'duration':>9s} {'ticks':>8s} {'verdict':8s} {'max RSS':>9s} {'vs first':>9s} "
-          f"{'finished':>9s} {'verdict':>9s} {'wall':>8s}")
+          f"{'streaming':>9s} {'finished':>9s} {'verdict':>9s} {'wall':>8s}")
     first: dict[str, float] = {}
     for item in args.memory_runs.split(","):
         mode, seconds = item.split(":")
@@ -291,9 +298,11 @@ def memory(args, tmp: Path) -> None:
         verdict, finished_s, wall_s, rss_mb = q.get()
         p.join()
         base = first.setdefault(mode, rss_mb)
-        fin = " ".join(f"{x:8.2f}s" if x is not None else f"{'-':>9s}" for x in (finished_s or (None, None)))
+        fin_s, verdict_s, stream_mb = finished_s or (None, None, None)
+        fin = " ".join(f"{x:8.2f}s" if x is not None else f"{'-':>9s}" for x in (fin_s, verdict_s))
+        during = f"{stream_mb:7.1f}MB" if stream_mb else f"{'-':>9s}"
         print(f"{mode:9s} {float(seconds):8.0f}s {int(float(seconds) * 5000):8d} {verdict:8s} {rss_mb:7.1f}MB "
-              f"{rss_mb - base:+8.1f}MB {fin} {wall_s:7.1f}s", flush=True)
+              f"{rss_mb - base:+8.1f}MB {during} {fin} {wall_s:7.1f}s", flush=True)
         out.unlink(missing_ok=True)
 
 
