@@ -16,8 +16,10 @@ this writes them back into the recording, decimated to a rate Foxglove plots:
 The writer takes the series chunk by chunk (:meth:`LoopTopicWriter.write`, the bucket that straddles a
 chunk boundary carried over) and :meth:`LoopTopicWriter.finish` writes the last, partial bucket;
 :func:`write_loop_topics` does both for a whole series. Log times: ``t0_ns`` (the log time of the
-first judged tick) plus the tick's time from the profile's start, times ``time_scale`` (1 for realtime
-and offline runs, whose ticks keep the run's clock; a lockstep run's mean pace otherwise).
+first judged tick) plus the tick's time from the profile's start, times ``time_scale``, unless the
+series carries each sample's log time (``RunSeries.log_ns``: the log time of its encoder frame, so a
+lockstep run, which ticks at its own pace, or a realtime run whose plant slipped, lines up with the
+recording's frames exactly).
 """
 
 from __future__ import annotations
@@ -104,32 +106,49 @@ def _bucket_extremes(e: np.ndarray, offset: int) -> np.ndarray:
 
 
 class LoopTopicWriter:
-    """Writes ``/loop/tick`` to ``writer`` (an mcap writer) from series chunks; see the module doc."""
+    """Writes ``/loop/tick`` from series chunks; see the module doc. With ``writer`` None the decimated
+    rows are kept (compact columns, at most ``max_messages`` of them) until :meth:`drain_into` writes
+    them: for a judge that reads the recording while it would write it."""
 
-    def __init__(self, writer: McapLike, *, t0_ns: int, bucket: int, time_scale: float = 1.0) -> None:
-        self._w = writer
-        sid = writer.register_schema(LOOP_SCHEMA["title"], "jsonschema", json.dumps(LOOP_SCHEMA).encode())
-        self._ch = writer.register_channel(LOOP_TOPIC, "json", sid)
+    def __init__(self, writer: McapLike | None, *, t0_ns: int = 0, bucket: int, time_scale: float = 1.0) -> None:
+        self._w, self._ch = None, 0
+        if writer is not None:
+            self._open(writer)
         self.t0_ns, self.bucket, self.ns_per_s = int(t0_ns), int(bucket), 1e9 * time_scale
         self._carry: dict[str, np.ndarray] | None = None
+        self._kept: list[tuple[np.ndarray, ...]] = []
         self.messages = 0
+
+    def _open(self, writer: McapLike) -> None:
+        sid = writer.register_schema(LOOP_SCHEMA["title"], "jsonschema", json.dumps(LOOP_SCHEMA).encode())
+        self._w, self._ch = writer, writer.register_channel(LOOP_TOPIC, "json", sid)
 
     def write(self, series: Any) -> int:
         """Take the next chunk of samples (any object with the :class:`RunSeries` arrays ``t_s``,
-        ``tau_d_nm``, ``tau_s_nm``, ``tau_m_nm``, ``active``, ``saturated``); write its complete
-        buckets. Returns the messages written."""
+        ``tau_d_nm``, ``tau_s_nm``, ``tau_m_nm``, ``active``, ``saturated``, and ``log_ns``, the samples'
+        log times, or None: then ``t0_ns`` + tick time x ``time_scale``); write its complete buckets.
+        Returns the messages written (or kept)."""
         cols = {c: np.asarray(getattr(series, c)) for c in _COLUMNS}
+        log_ns = getattr(series, "log_ns", None)
+        cols["log_ns"] = (np.asarray(log_ns, dtype=np.int64) if log_ns is not None and len(log_ns) == len(cols["t_s"])
+                          else np.round(cols["t_s"].astype(float) * self.ns_per_s).astype(np.int64) + self.t0_ns)
         if self._carry is not None:
-            cols = {c: np.concatenate([self._carry[c], cols[c]]) for c in _COLUMNS}
+            cols = {c: np.concatenate([self._carry[c], v]) for c, v in cols.items()}
         n = cols["t_s"].size
         full = n - n % self.bucket
         self._carry = {c: v[full:] for c, v in cols.items()} if full < n else None
         return self._emit({c: v[:full] for c, v in cols.items()})
 
     def finish(self) -> int:
-        """Write the last, partial bucket. Returns the messages written."""
+        """Write the last, partial bucket. Returns the messages written (or kept)."""
         carry, self._carry = self._carry, None
         return self._emit(carry) if carry is not None else 0
+
+    def drain_into(self, writer: McapLike) -> int:
+        """Write the kept rows into ``writer`` (see the class doc). Returns the messages written."""
+        self._open(writer)
+        kept, self._kept = self._kept, []
+        return sum(self._add(*cols) for cols in kept)
 
     def _emit(self, cols: dict[str, np.ndarray]) -> int:
         t_s = cols["t_s"]
@@ -137,15 +156,20 @@ class LoopTopicWriter:
             return 0
         tau_d, tau_s = cols["tau_d_nm"].astype(float), cols["tau_s_nm"].astype(float)
         idx = extremes(tau_d - tau_s, self.bucket)
-        t = t_s[idx].astype(float)
-        log_ns = (np.round(t * self.ns_per_s).astype(np.int64) + self.t0_ns).tolist()
-        d, s, m = tau_d[idx], tau_s[idx], cols["tau_m_nm"][idx].astype(float)
-        rows = zip(log_ns, t.tolist(), d.tolist(), s.tolist(), (d - s).tolist(), m.tolist(),
-                   cols["active"][idx].tolist(), cols["saturated"][idx].tolist())
+        rows = (cols["log_ns"][idx], t_s[idx].astype(float), tau_d[idx], tau_s[idx], cols["tau_m_nm"][idx].astype(float),
+                cols["active"][idx].astype(bool), cols["saturated"][idx].astype(bool))
+        self.messages += idx.size
+        if self._w is None:
+            self._kept.append(rows)
+            return idx.size
+        return self._add(*rows)
+
+    def _add(self, log_ns: np.ndarray, t: np.ndarray, d: np.ndarray, s: np.ndarray, m: np.ndarray,
+             active: np.ndarray, sat: np.ndarray) -> int:
         add, ch = self._w.add_message, self._ch
-        for ns, ts, dv, sv, ev, mv, act, sat in rows:
-            add(ch, ns, _message(ts, dv, sv, ev, mv, act, sat), ns, 0)
-        self.messages += len(log_ns)
+        for ns, ts, dv, sv, ev, mv, act, st in zip(log_ns.tolist(), t.tolist(), d.tolist(), s.tolist(),
+                                                   (d - s).tolist(), m.tolist(), active.tolist(), sat.tolist()):
+            add(ch, ns, _message(ts, dv, sv, ev, mv, act, st), ns, 0)
         return len(log_ns)
 
 

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, DataEnd, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -73,34 +74,46 @@ def read_recording(path: str | Path) -> Recording:
 
 
 class StreamedFrames:
-    """The frames of a finished recording, read from the file each time they are iterated (a
-    recording of any length judged without holding its frames in memory)."""
+    """The frames of a recording, read from the file each time they are iterated (a recording of any
+    length judged without holding its frames in memory): chunk by chunk in file order, which is the
+    order they were recorded in. The file may still be open for writing (flushed, not finished): the
+    frames up to its last complete record are read."""
 
     def __init__(self, path: Path, topic: str) -> None:
         self.path, self.topic = path, topic
 
-    def __iter__(self):
-        # read linearly, chunk after chunk: the indexed reader (iter_messages) decodes every chunk
-        # before it yields a message, so memory grew with the run and the first frame came last
+    def __iter__(self) -> Iterator[RawFrame]:
         raw = _RawFrames()
         capture = self.topic == CAPTURE_TOPIC
-        schemas: dict[int, Schema] = {}
-        wanted: dict[int, Schema | None] = {}
-        with self.path.open("rb") as fh:
+        for schema, msg in iter_topic_messages(self.path, self.topic):
+            if capture:
+                yield from unpack_capture(msg.data)
+            else:
+                yield raw(schema, msg)
+
+
+def iter_topic_messages(path: Path, topic: str) -> Iterator[tuple[Schema | None, Message]]:
+    """The messages of one topic, with their channel's schema, in file order, one chunk in memory at a
+    time. (The mcap library's indexed reader, even without log-time order, decodes every chunk of the
+    file before it yields the first message: 228 MB for a 40 s offline recording.) A file cut after its
+    last complete record (one being written, flushed) ends there; the summary is not read again."""
+    schemas: dict[int, Schema] = {}
+    wanted: dict[int, Schema | None] = {}
+    with path.open("rb") as fh:
+        try:
             for rec in StreamReader(fh, validate_crcs=False).records:
                 if isinstance(rec, Message):
                     if rec.channel_id in wanted:
-                        if capture:
-                            yield from unpack_capture(rec.data)
-                        else:
-                            yield raw(wanted[rec.channel_id], rec)
+                        yield wanted[rec.channel_id], rec
                 elif isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
-                    if rec.topic == self.topic:
+                    if rec.topic == topic:
                         wanted[rec.id] = schemas.get(rec.schema_id)
                 elif isinstance(rec, DataEnd):  # the summary repeats what came before
                     return
+        except EndOfFile:
+            return
 
 
 def stream_recording(path: str | Path) -> Recording:

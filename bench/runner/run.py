@@ -46,9 +46,8 @@ from bench.faults import process_faults
 from bench.profiles import Profile, profile_to_dict
 from bench.protocol import Codec
 from bench.recording.writer import RunWriter
-from bench.recording.amend import add_metrics
 from bench.recording.rigcapture import control_path, rig_capture_path
-from bench.report.judge import TIMING_EVENT, Report, judge_recording
+from bench.report.judge import TIMING_EVENT, Report, judge_and_amend
 from bench.procutil import NoGC, SigintLatch
 from bench.runner import rigstream, rigtime
 from bench.runner.node import HEARTBEAT_SILENCE_S, BenchNode, WireTap
@@ -338,8 +337,7 @@ def _finish(r: _Run) -> RunOutcome:
         return RunOutcome(output, None, timing, "interrupted (Ctrl-C)")
     end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
     finished_s = time.monotonic() - end if end is not None else None
-    report = judge_recording(r.opts.output, png=r.opts.png)
-    add_metrics(r.opts.output, report.as_dict())
+    report = judge_and_amend(r.opts.output, png=r.opts.png)  # /metrics and /loop/tick into the finished file
     return RunOutcome(output, report, timing, r.aborted, invalid, finished_s)
 
 
