@@ -40,7 +40,12 @@ def _logger(group: str, out: Path, *extra: str) -> subprocess.Popen:
 
 def _stop(p: subprocess.Popen) -> None:
     p.send_signal(signal.SIGINT)
-    p.communicate(timeout=30)
+    try:
+        p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:  # fail, but leave no logger behind
+        p.kill()
+        p.communicate()
+        raise
 
 
 @pytest.fixture(scope="module")

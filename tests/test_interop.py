@@ -46,7 +46,12 @@ def test_can_logger_with_the_printed_command_hears_a_lockstep_run(tmp_path):
         assert printed.split() == cmd  # the run printed exactly the command used here
     finally:
         logger.send_signal(signal.SIGINT)
-        logger.communicate(timeout=30)
+        try:
+            logger.communicate(timeout=30)
+        except subprocess.TimeoutExpired:  # fail, but leave no logger behind
+            logger.kill()
+            logger.communicate()
+            raise
     ids = re.findall(r"^\s*\S+\s+\d+\s+([0-9A-Fa-f]+)\s+Rx", log.read_text(), re.M)
     heard = {int(i, 16) for i in ids}
     assert CODEC.frame_id("EncoderFeedback", 1) in heard and CODEC.frame_id("TorqueSetpoint", 1) in heard
