@@ -222,32 +222,34 @@ def read_status(path: Path, last: RigStatus | None = None) -> RigStatus | None:
 
 def iter_blocks(path: Path, *, after_ns: int | None = None) -> Iterator[tuple[int, int, int, bytes]]:
     """``(frames, first_ns, last_ns, payload)`` of every committed block of capture ``path``, in order,
-    read through a map of the file (memory does not grow with its length). ``after_ns``: frames logged
+    read block by block (``pread``: memory does not grow with its length; a map of the file would put
+    every page it touched in the bench's resident set: +48 MB for a 167 s run). ``after_ns``: frames logged
     before it are left out (a block is unpacked only when it straddles the limit). Raises
     :class:`RecordingError` naming the file at a block that is not valid (what came before was given)."""
     with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
+        fd = fh.fileno()
+        size = os.fstat(fd).st_size
         if size < HEADER.size:
             raise RecordingError(f"{path}: not a rig capture ({size} bytes)")
-        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            if data[:8] != MAGIC:
-                raise RecordingError(f"{path}: not a rig capture")
-            end = min(HEADER.unpack_from(data, 0)[2], size)
-            i = HEADER.size
-            while i + BLOCK.size <= end:
-                n, nbytes, first, last = BLOCK.unpack_from(data, i)
-                if not (0 <= n <= BLOCK_FRAMES and 0 <= nbytes <= end - i - BLOCK.size and 0 <= first <= last):
-                    raise RecordingError(f"{path}: block at offset {i} is not valid (frames {n}, bytes {nbytes}, "
-                                         f"log times {first}..{last})")
-                i += BLOCK.size
-                payload = data[i:i + nbytes]
-                i += nbytes
-                if n == 0 or not payload or (after_ns is not None and last < after_ns):
-                    continue
-                if after_ns is not None and first < after_ns:
-                    kept = [f for f in unpack_capture(payload) if f.log_time_ns >= after_ns]
-                    payload, n, first = pack_capture(kept), len(kept), kept[0].log_time_ns
-                yield n, first, last, payload
+        head = os.pread(fd, HEADER.size, 0)
+        if head[:8] != MAGIC:
+            raise RecordingError(f"{path}: not a rig capture")
+        end = min(HEADER.unpack_from(head, 0)[2], size)
+        i = HEADER.size
+        while i + BLOCK.size <= end:
+            n, nbytes, first, last = BLOCK.unpack(os.pread(fd, BLOCK.size, i))
+            if not (0 <= n <= BLOCK_FRAMES and 0 <= nbytes <= end - i - BLOCK.size and 0 <= first <= last):
+                raise RecordingError(f"{path}: block at offset {i} is not valid (frames {n}, bytes {nbytes}, "
+                                     f"log times {first}..{last})")
+            i += BLOCK.size
+            payload = os.pread(fd, nbytes, i)
+            i += nbytes
+            if n == 0 or not payload or (after_ns is not None and last < after_ns):
+                continue
+            if after_ns is not None and first < after_ns:
+                kept = [f for f in unpack_capture(payload) if f.log_time_ns >= after_ns]
+                payload, n, first = pack_capture(kept), len(kept), kept[0].log_time_ns
+            yield n, first, last, payload
 
 
 def closed_blocks(path: Path, start: int, stop: int) -> tuple[list[bytes], int]:
