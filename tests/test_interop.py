@@ -7,7 +7,6 @@ real ``python -m can.logger`` started with the command the bench prints hears th
 from __future__ import annotations
 
 import re
-import signal
 import subprocess
 import sys
 
@@ -15,6 +14,7 @@ import pytest
 
 from bench.protocol import Codec
 from bench.transport import host_local_channel, python_can_default_port, resolve_bus_config
+from tests.test_can_mcap import _stop as stop_logger
 
 CODEC = Codec.load()
 
@@ -45,13 +45,7 @@ def test_can_logger_with_the_printed_command_hears_a_lockstep_run(tmp_path):
         printed = re.search(r"listen with: (.*)", p.stderr).group(1)
         assert printed.split() == cmd  # the run printed exactly the command used here
     finally:
-        logger.send_signal(signal.SIGINT)
-        try:
-            logger.communicate(timeout=30)
-        except subprocess.TimeoutExpired:  # fail, but leave no logger behind
-            logger.kill()
-            logger.communicate()
-            raise
+        stop_logger(logger)
     ids = re.findall(r"^\s*\S+\s+\d+\s+([0-9A-Fa-f]+)\s+Rx", log.read_text(), re.M)
     heard = {int(i, 16) for i in ids}
     assert CODEC.frame_id("EncoderFeedback", 1) in heard and CODEC.frame_id("TorqueSetpoint", 1) in heard
