@@ -123,7 +123,6 @@ class RunWriter:
         metadata: Mapping[str, Mapping[str, str]] = (),  # type: ignore[assignment]
         attachments: Mapping[str, tuple[str, bytes]] = (),  # type: ignore[assignment]
         chunk_size: int = 64 * 1024,
-        keep_frames: bool = False,
         capture: bool = False,
     ) -> None:
         self._own_stream = not hasattr(output, "write")
@@ -142,7 +141,6 @@ class RunWriter:
         self._seq = 0
         self._last_t = 0
         self.frames_written = 0
-        self.kept_frames: list[RawFrame] | None = [] if keep_frames else None
         self.kept_events: list[tuple[int, dict[str, Any]]] = []
         #: called as listener(kind, **fields) for every event written (e.g. the live view)
         self.event_listeners: list[Callable[..., None]] = []
@@ -206,8 +204,6 @@ class RunWriter:
         if deferred is not None:
             rf = RawFrame(log_time_ns, arbitration_id, bytes(data))
             deferred.append(rf)
-            if self.kept_frames is not None:
-                self.kept_frames.append(rf)
             if len(deferred) >= CAPTURE_BATCH:
                 self.flush_capture()
             only = self._capture_only.get(arbitration_id)
@@ -217,8 +213,6 @@ class RunWriter:
                 self._raw_message(log_time_ns, arbitration_id, data)
                 self._decoded_frame(log_time_ns, arbitration_id, data)
             return
-        if self.kept_frames is not None:
-            self.kept_frames.append(RawFrame(log_time_ns, arbitration_id, bytes(data)))
         self._raw_message(log_time_ns, arbitration_id, data)
         self._decoded_frame(log_time_ns, arbitration_id, data)
 

@@ -16,8 +16,9 @@ processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline mi
 Not used (the bench streams as before) with ``--attach`` (no plant emulator), for profiles with faults
 (injected on the bench's or the children's paths around the bench's own stream; process faults are
 timed by the bench). A run watched ``--live`` is sequenced by the rig too: the live view reads the
-blocks the plant closed at each of the bench's polls (:class:`LiveFeed`), not the bus. In lockstep the plant sends the setpoints (the bench is then not a third process in every m-th round
-trip) and the bench records, as before.
+blocks the plant closed at each of the bench's polls (:class:`LiveFeed`), not the bus. In lockstep the
+plant sends the setpoints (the bench is then not a third process in every m-th round trip) and the
+bench records, as before.
 """
 
 from __future__ import annotations

@@ -126,6 +126,12 @@ def densest_span(stalls: list[Stall], span_s: float, lo: float, hi: float) -> tu
     return best
 
 
+def _describe(st: Stall, rig: RigTime) -> str:
+    """``st`` in words, its time counted from the profile's setpoint 0 when the run had one."""
+    t0 = rig.t_profile_mono if rig.t_profile_mono is not None else st.t_mono_s
+    return describe_stall({"process": st.process, "duration_s": st.duration_s, "t_run_s": st.t_mono_s - t0})
+
+
 def _fell_behind(behind: tuple[int, int, float], rig: RigTime, profile: Profile) -> str:
     """The reason of a run the plant emulator could not finish in time: its clock slipped in stalls."""
     ticks, n_ticks, elapsed_s = behind
@@ -134,11 +140,7 @@ def _fell_behind(behind: tuple[int, int, float], rig: RigTime, profile: Profile)
     reason = (f"the rig fell behind real time: the plant emulator ran {ticks} of {n_ticks} ticks in "
               f"{elapsed_s:.1f} s ({lost_s:.2f} s lost")
     if plant:
-        worst = max(plant, key=lambda st: st.duration_s)
-        t0 = rig.t_profile_mono if rig.t_profile_mono is not None else worst.t_mono_s
-        reason += (f"; {len(plant)} plant stalls, worst: "
-                   + describe_stall({"process": worst.process, "duration_s": worst.duration_s,
-                                     "t_run_s": worst.t_mono_s - t0}))
+        reason += f"; {len(plant)} plant stalls, worst: " + _describe(max(plant, key=lambda st: st.duration_s), rig)
     return reason + ")"
 
 
@@ -166,9 +168,7 @@ def stall_behind_abort(aborted: str, session: Any, rig: RigTime, profile: Profil
     if covered < EXPLAINS_SHARE * timeout:
         return None
     inside = [st for st in cands if st.t_mono_s < start + timeout and st.t_mono_s + st.duration_s > start]
-    worst = max(inside, key=lambda st: st.duration_s)
-    t0 = rig.t_profile_mono if rig.t_profile_mono is not None else worst.t_mono_s
-    desc = describe_stall({"process": worst.process, "duration_s": worst.duration_s, "t_run_s": worst.t_mono_s - t0})
+    desc = _describe(max(inside, key=lambda st: st.duration_s), rig)
     if len(inside) > 1:
         desc += (f" (with {len(inside) - 1} more stall{'s' * (len(inside) > 2)} of "
                  f"{', '.join(sorted({st.process for st in inside}))}: {1e3 * covered:.1f} ms stalled in "

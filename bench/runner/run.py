@@ -198,8 +198,7 @@ def _prepare(profile: Profile, opts: RunOptions, codec: Codec) -> _Run:
     workdir = make_workdir()
     (workdir / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
     children = Children(workdir)
-    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, keep_frames=False,
-                       capture=True)
+    writer = RunWriter(opts.output, codec=codec, metadata=meta, attachments=attachments, capture=True)
     tag = 1 if opts.mode == "lockstep" else int.from_bytes(os.urandom(2), "little")
     rig_seq = rigstream.rig_runs_sequence(opts.mode, opts.attach, profile, opts.sequencer)
     return _Run(profile, opts, codec, workdir, children, writer, tag, rig_seq,
