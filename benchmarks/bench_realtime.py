@@ -192,9 +192,20 @@ def lockstep_figures(args, tmp: Path) -> None:
         rate = reference_lockstep(interface=args.interface, channel=args.channel, listener=listener)
         print(f"reference lockstep ping-pong ({'with' if listener else 'without'} a third node receiving "
               f"every frame): {rate:.0f} ticks/s")
+    n = max(1, min(args.runs, 3))
     for name in ("step", "sine"):
-        o = _run(name, [], tmp / f"lockstep-{name}.mcap", args.interface, args.channel, mode="lockstep")
-        print(f"lockstep {name}: {o.timing.get('achieved_rate_hz', float('nan')):.0f} ticks/s ({o.verdict})")
+        rates: dict[str, list[float]] = {"rig": [], "bench": []}
+        verdicts: set[str] = set()
+        for i in range(n):  # interleaved: the rig records (default) / the bench streams and records
+            for seq, r in rates.items():
+                o = _run(name, [], tmp / f"lockstep-{name}-{seq}-{i}.mcap", args.interface, args.channel,
+                         mode="lockstep", sequencer=seq)
+                r.append(o.timing.get("achieved_rate_hz", float("nan")))
+                verdicts.add(str(o.verdict))
+        for seq, r in rates.items():
+            who = "the rig records (default)" if seq == "rig" else "the bench streams and records"
+            print(f"lockstep {name}, {who}: median {statistics.median(r):.0f} ticks/s "
+                  f"(range {min(r):.0f}-{max(r):.0f}, x{n}; verdicts {sorted(verdicts)})")
 
 
 def _run(name: str, overrides, out: Path, interface, channel, mode="realtime", sequencer="rig"):

@@ -52,7 +52,7 @@ def emulate(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
     faults: Annotated[Path | None, typer.Option(help="JSON faults file: inject the plant's faults on its send path")] = None,
     fault_log: Annotated[Path | None, typer.Option(help="write the injections here at exit (JSON lines)")] = None,
-    capture: Annotated[Path | None, typer.Option(help="realtime: record every frame heard or sent into this rig "
+    capture: Annotated[Path | None, typer.Option(help="record every frame heard or sent into this rig "
                                                       "capture file (see bench.recording.rigcapture)")] = None,
     sequence_tag: Annotated[int | None, typer.Option(help="realtime: send the profile's setpoints 1, 2, ... on the "
                                                           "emulated clock, in the session granted to the bench "
@@ -78,7 +78,7 @@ def emulate(
     prof = load_profile(profile, set_ or ())
     cfg = bus_config_from_options(interface, channel, bitrate, fd, data_bitrate, port)
     codec, plant = _plant(prof, driver_node_id)
-    cap, seq = _rig_side(codec, prof, mode, driver_node_id, capture, sequence_tag)
+    cap, seq = _rig_side(codec, prof, driver_node_id, capture, sequence_tag)
     with open_bus(cfg) as raw_bus:
         tapped = CaptureTap(raw_bus, cap) if cap is not None else raw_bus
         bus = wrap_child_bus(tapped, faults, node="plant", codec=codec, driver_node_id=driver_node_id)
@@ -118,15 +118,12 @@ def _plant(prof: Profile, driver_node_id: int) -> tuple[Codec, PlantCore]:
     return codec, PlantCore(codec, PlantConfig.from_profile(prof, driver_node_id=driver_node_id))
 
 
-def _rig_side(codec: Codec, prof: Profile, mode: str, driver_node_id: int, capture: Path | None,
+def _rig_side(codec: Codec, prof: Profile, driver_node_id: int, capture: Path | None,
               sequence_tag: int | None) -> tuple[RigCaptureWriter | None, SetpointSequencer | None]:
-    """The rig capture (``--capture``, realtime only) and the setpoint sequencer (``--sequence-tag``)."""
-    from bench.errors import ConfigError
+    """The rig capture (``--capture``) and the setpoint sequencer (``--sequence-tag``)."""
     from bench.recording.rigcapture import RigCaptureWriter
     from plant_emulator.rigside import SetpointSequencer, loop_frame_ids
 
-    if mode != "realtime" and capture is not None:
-        raise ConfigError("--capture is for realtime runs (a lockstep run is recorded by the bench)", field="--mode")
     cap = None
     if capture is not None:  # sized for the profile (about 6 frames of ~20 bytes per tick); grows if needed
         cap = RigCaptureWriter(capture, loop_ids=loop_frame_ids(codec, driver_node_id),
@@ -148,7 +145,7 @@ def _run_loop(bus: Any, plant: PlantCore, should_stop: Callable[[], bool], prof:
             return run_realtime(bus, plant, should_stop, max_ticks=max_ticks, spin=spin,
                                 capture=capture, sequencer=sequencer)
     return run_lockstep(bus, plant, should_stop, n_ticks=prof.n_ticks, setpoint_period_ticks=prof.setpoint_decimation,
-                        gate_setpoints=gate_setpoints, spin=spin, sequencer=sequencer)
+                        gate_setpoints=gate_setpoints, spin=spin, sequencer=sequencer, capture=capture)
 
 
 def main() -> None:

@@ -33,6 +33,9 @@ from plant_emulator.core import PlantCore
 from plant_emulator.errors import PlantError
 from bench.recording.rigcapture import FLAG_DONE, FLAG_STARTED
 
+#: after a recorded lockstep run's last tick: how long the plant waits for a frame between status commits
+LINGER_POLL_S = 0.01
+
 log = logging.getLogger("plant_emulator")
 
 
@@ -267,13 +270,18 @@ class _RealtimeLoop:
 def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *, n_ticks: int,
                  setpoint_period_ticks: int, gate_setpoints: bool = True, stall_timeout_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, spin: bool = False,
-                 sequencer: Any = None) -> PlantLoopStats:
+                 sequencer: Any = None, capture: Any = None) -> PlantLoopStats:
     """Advance tick by tick, gated by the driver's commands (and the bench's setpoints).
 
     ``sequencer`` (:class:`~plant_emulator.rigside.SetpointSequencer`): the plant sends setpoints 1, 2,
     ... itself, setpoint k just before the encoder frame of tick k*m (the bench sends setpoint 0, which
-    still gates tick 0): the bench is no longer a third process in every m-th round trip."""
-    loop = _LockstepLoop(bus, plant, should_stop, stall_timeout_s, clock, spin, sequencer)
+    still gates tick 0): the bench is no longer a third process in every m-th round trip.
+
+    ``capture`` (a :class:`bench.recording.rigcapture.RigCaptureWriter` fed by the bus's
+    :class:`~plant_emulator.rigside.CaptureTap`): the plant records the run, as in realtime. Its status
+    is committed once per tick (and while waiting); after the last tick the plant goes on recording
+    what it hears (the bench's stop, the driver's answer) until it is stopped."""
+    loop = _LockstepLoop(bus, plant, should_stop, stall_timeout_s, clock, spin, sequencer, capture)
     m = setpoint_period_ticks
     stats = loop.stats
     for n in range(n_ticks):
@@ -284,8 +292,8 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
                 bus.send(*own)  # this plant's own: in order before the encoder frame
             elif gate_setpoints and not loop.wait(lambda: loop.setpoints_seen > k, f"setpoint {k}"):
                 break
-            if sequencer is not None and k == 0:
-                sequencer.started()
+            if k == 0:
+                loop.started()
         plant.last_command_seq = None
         _send_all(bus, plant.emit())
         seq = n & 0xFFFF
@@ -294,7 +302,11 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
         stats.commands_applied += 1
         plant.advance()
         stats.ticks += 1
+        if capture is not None:
+            loop.commit(n + 1, done=n + 1 == n_ticks)
     stats.elapsed_s = clock() - loop.t0
+    if capture is not None:
+        loop.linger()
     return _plant_counters(stats, plant)
 
 
@@ -302,11 +314,16 @@ class _LockstepLoop:
     """The handshake of a lockstep run: wait for a frame (a command, a setpoint), answering with heartbeats."""
 
     def __init__(self, bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], stall_timeout_s: float,
-                 clock: Callable[[], float], spin: bool, sequencer: Any) -> None:
+                 clock: Callable[[], float], spin: bool, sequencer: Any, capture: Any = None) -> None:
         """Set up: the frame ids it looks for, the driver session's setpoint count, time 0."""
         self.bus, self.plant, self.should_stop, self.clock = bus, plant, should_stop, clock
         self.sequencer = sequencer  # follows the bench's session (its grant)
-        self.stall_timeout_s, self.poll_s = stall_timeout_s, 0.0 if spin else 0.05
+        self.capture = capture  # the rig's recording of the run (its status kept current), or None
+        self.hb_id = plant.codec.frame_id("Heartbeat", plant.cfg.driver_node_id)
+        self.tick = 0  # ticks of the profile run so far (the capture's progress)
+        # recording: the loop instant in the capture's status stays within LINGER_POLL_S while waiting
+        self.stall_timeout_s = stall_timeout_s
+        self.poll_s = 0.0 if spin else LINGER_POLL_S if capture is not None else 0.05
         self.stats = PlantLoopStats("lockstep")
         self.node = plant.cfg.driver_node_id
         self.cmd_id = plant.command_frame_id
@@ -328,8 +345,12 @@ class _LockstepLoop:
             if fr is None:
                 if clock() - t_last > self.stall_timeout_s:
                     raise PlantError(f"lockstep tick {plant.tick}: no {what} for {self.stall_timeout_s:g} s")
+                if self.capture is not None:  # alive, waiting: the bench's freeze watch reads this instant
+                    self.commit(self.tick)
                 continue
             t_last = clock()
+            if self.capture is not None:
+                self.note(fr)
             if fr.arbitration_id == self.sp_id and observer.valid("TorqueSetpoint", node, fr.data):
                 self.setpoints_seen += 1
             elif fr.arbitration_id == self.grant_id:
@@ -340,6 +361,44 @@ class _LockstepLoop:
                 plant.on_frame(fr.arbitration_id, fr.data, plant.t_s)
             _send_all(bus, plant.heartbeat(clock() - self.t0))
         return True
+
+    def started(self) -> None:
+        """Setpoint 0 is on the bus: tick 0 of the profile goes next."""
+        if self.sequencer is not None:
+            self.sequencer.started()
+        if self.capture is not None:
+            self.capture.flags |= FLAG_STARTED
+            self.commit(0)
+
+    def commit(self, tick: int, done: bool = False) -> None:
+        """The capture's status: ``tick`` ticks of the profile run (``done``: all of them), the loop instant."""
+        cap = self.capture
+        self.tick = cap.tick = tick
+        cap.loop_ns = int(self.clock() * 1e9)
+        if done:
+            cap.flags |= FLAG_DONE
+            cap.done_ns = cap.loop_ns  # the end of the judged window
+        cap.commit()
+
+    def linger(self) -> None:
+        """After the last tick, until stopped: record what the bus carries (the bench's stop and the
+        driver's answer), keep the driver's heartbeat and the loop instant in the capture's status
+        (everything queued before that instant has been recorded), send the plant's heartbeats."""
+        bus, clock, capture = self.bus, self.clock, self.capture
+        while not self.should_stop():
+            now = clock()
+            while (fr := bus.recv(0.0)) is not None:
+                self.note(fr)
+            capture.loop_ns = int(now * 1e9)
+            capture.commit()
+            _send_all(bus, self.plant.heartbeat(now - self.t0))
+            if (fr := bus.recv(LINGER_POLL_S)) is not None:
+                self.note(fr)
+
+    def note(self, fr: Any) -> None:
+        """A frame heard while recording: the driver's heartbeat goes into the capture's status."""
+        if fr.arbitration_id == self.hb_id:
+            self.capture.driver_hb, self.capture.driver_hb_ns = bytes(fr.data), int(fr.received_mono_s * 1e9)
 
 
 def _plant_counters(stats: PlantLoopStats, plant: PlantCore) -> PlantLoopStats:

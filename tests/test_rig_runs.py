@@ -11,6 +11,7 @@ import pytest
 from bench.profiles import load_profile
 from bench.protocol import Codec, frames
 from bench.recording import read_recording
+from bench.recording.rigcapture import rig_capture_path
 from bench.runner.run import RunOptions, run_on_bus
 from bench.transport import resolve_bus_config
 
@@ -70,3 +71,34 @@ def test_the_bench_sequencer_still_runs_and_records_the_same_topics(tmp_path):
     assert {rig_outcome.verdict, bench_outcome.verdict} <= {"PASS", "FAIL", "INVALID"}
     assert set(rig.topics) == set(bench.topics)
     assert "rig_capture_imported" not in [ev.get("kind") for _t, ev in bench.events]
+
+
+@pytest.mark.slow
+def test_a_lockstep_run_recorded_by_the_rig_is_the_offline_run_frame_for_frame(tmp_path):
+    """In lockstep the plant sends the setpoints and records (the bench stays off the bus while the loop
+    runs); what it records is what the bench records when it streams itself, and the offline run's."""
+    from bench.sim.offline import simulate
+    from test_bus_runs import _assert_same_run
+
+    prof = load_profile("step", ["duration_s=0.3"])
+    off = tmp_path / "offline.mcap"
+    simulate(prof, off)
+    recs = {}
+    for sequencer in ("rig", "bench"):
+        out = tmp_path / f"lockstep-{sequencer}.mcap"
+        outcome = run_on_bus(prof, RunOptions(bus=resolve_bus_config(), output=out, mode="lockstep",
+                                              sequencer=sequencer))
+        assert outcome.aborted is None and outcome.verdict == "PASS", outcome.aborted
+        _assert_same_run(off, out)
+        recs[sequencer] = read_recording(out)
+    rig, bench = recs["rig"], recs["bench"]
+    kinds = [ev.get("kind") for _t, ev in rig.events]
+    assert "rig_capture_imported" in kinds  # the plant recorded it ...
+    assert "bench_records" not in kinds and "rig_capture_behind" not in kinds  # ... to the end of the run
+    assert "rig_capture_imported" not in [ev.get("kind") for _t, ev in bench.events]
+    assert set(rig.topics) == set(bench.topics)
+    # the plant lingered after its last tick and recorded the stop: the driver's answer is in the file
+    states = [ev["state"] for _t, ev in rig.events if ev.get("kind") == "driver_state"]
+    assert states == ["DISABLED", "ENABLED", "DISABLED"]
+    assert rig.topics.get("/can/DriverControl", 0) >= 2  # ENABLE (the bench's record), DISABLE (the plant's)
+    assert not rig_capture_path(tmp_path / "lockstep-rig.mcap").exists()  # copied in, then dropped

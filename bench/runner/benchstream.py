@@ -1,6 +1,7 @@
 """The bench's own setpoint streams, for runs in which the rig does not run the sequence (see
-:mod:`bench.runner.rigstream`): realtime on the wall clock at the profile's setpoint rate, lockstep gated
-by the driver's commands. Both raise :class:`RunError` as the run's other streams do."""
+:mod:`bench.runner.rigstream`; attached runs, runs with faults, ``sequencer="bench"``): realtime on the
+wall clock at the profile's setpoint rate, lockstep gated by the driver's commands. Both raise
+:class:`RunError` as the run's other streams do."""
 
 from __future__ import annotations
 
@@ -65,10 +66,11 @@ def stream_realtime(s: BenchNode, bf: BenchFrames, profile: Profile, progress: P
     s.cpu_pct = 100.0 * (time.process_time() - cpu0) / (time.monotonic() - t0)
 
 
-def stream_lockstep(s: BenchNode, bf: BenchFrames, profile: Profile, reply_timeout_s: float, progress: Progress,
-                    rig_sequences: bool = False) -> None:
-    """Setpoint 0, then (unless the plant sends them, ``rig_sequences``) setpoint k once the command
-    for tick k*m - 1 is on the bus; until every tick's command was heard."""
+def stream_lockstep(s: BenchNode, bf: BenchFrames, profile: Profile, reply_timeout_s: float,
+                    progress: Progress) -> None:
+    """ENABLE, then setpoint 0, then setpoint k once the command for tick k*m - 1 is on the bus; until
+    every tick's command was heard. (When the plant sends the setpoints it also records the run:
+    :func:`bench.runner.rigstream.stream_by_rig`.)"""
     m = bf.setpoint_period_ticks
     n_ticks = profile.n_ticks
     s.send(bf.control("ENABLE"))
@@ -84,7 +86,7 @@ def stream_lockstep(s: BenchNode, bf: BenchFrames, profile: Profile, reply_timeo
             last_seen = s.last_cmd_seq
             done_ticks += 1
             t_last = time.monotonic()
-            if done_ticks % m == 0 and done_ticks < n_ticks and not rig_sequences:
+            if done_ticks % m == 0 and done_ticks < n_ticks:
                 s.send(bf.setpoint(done_ticks // m))
             if progress is not None and done_ticks % 100 == 0:
                 progress(done_ticks / n_ticks)

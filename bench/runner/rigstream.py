@@ -1,4 +1,4 @@
-"""Realtime runs in which the rig runs the sequence and records, and the bench configures and collects.
+"""Runs in which the rig runs the sequence and records, and the bench configures and collects.
 
 The default for a realtime ``bench run`` with its own children (see :func:`rig_runs_sequence`): the
 plant emulator is started with ``--capture`` and ``--sequence-tag`` (:mod:`plant_emulator.rigside`).
@@ -16,9 +16,11 @@ processes in 0.2-0.3 ms slices, ~500 per second on each: most of the deadline mi
 Not used (the bench streams as before) with ``--attach`` (no plant emulator), for profiles with faults
 (injected on the bench's or the children's paths around the bench's own stream; process faults are
 timed by the bench). A run watched ``--live`` is sequenced by the rig too: the live view reads the
-blocks the plant closed at each of the bench's polls (:class:`LiveFeed`), not the bus. In lockstep the
-plant sends the setpoints (the bench is then not a third process in every m-th round trip) and the
-bench records, as before.
+blocks the plant closed at each of the bench's polls (:class:`LiveFeed`), not the bus. A lockstep run
+is sequenced and recorded by the rig too (:func:`stream_by_rig` with ``lockstep_reply_timeout_s``): a
+bench that received the two frames of every tick woke in the middle of each round trip and took CPU
+from the two loop processes (measured: ~4,500 -> ~5,000 ticks/s without it, ``--lockstep`` of
+``benchmarks/bench_realtime.py``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from bench.profiles import Profile
 from bench.protocol import frames
 from bench.recording.rigcapture import HEADER, closed_blocks, iter_blocks, iter_control, latest_by_id, read_status
 from bench.recording.writer import CAPTURE_HEAD
+from bench.runner.benchstream import LOCKSTEP_TIMEOUT_S
+from bench.runner.driverctl import driver_state
 from bench.runner.node import ENABLE_WAIT_S, check_enabled
 
 #: how often the bench looks at the rig while the run goes (its only wake-ups)
@@ -42,6 +46,8 @@ SETTLE_S = 0.05
 
 #: how long the bench waits for the plant to record the end of a run before stopping it
 CATCH_UP_S = 0.5
+#: what :func:`read_status` gives back while the plant keeps its header busy (it is running)
+_BUSY: Any = object()
 
 
 def rig_runs_sequence(mode: str, attach: bool, profile: Profile, sequencer: str) -> bool:
@@ -73,9 +79,10 @@ class LiveFeed:
 
 
 def rig_records(mode: str, sequences: bool) -> bool:
-    """Whether the plant emulator records the run: a realtime run it sequences (a lockstep run is
-    recorded by the bench, whose recording is the offline simulator's frame for frame)."""
-    return sequences and mode == "realtime"
+    """Whether the plant emulator records the run: a realtime or lockstep run it sequences. (A lockstep
+    recording is the offline simulator's frame for frame whoever records it: the plant hears and sends
+    every loop frame in the order the loop runs.)"""
+    return sequences and mode in ("realtime", "lockstep")
 
 
 def _driver_heartbeat(s: Any, status: Any) -> Any:
@@ -87,30 +94,44 @@ def _driver_heartbeat(s: Any, status: Any) -> Any:
         return None
 
 
-def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: Any) -> None:
+def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: Any,
+                  lockstep_reply_timeout_s: float | None = None) -> None:
     """Send setpoint 0 and ENABLE, then watch the rig until it ran the whole profile.
 
+    ``lockstep_reply_timeout_s``: a lockstep run, in the offline simulator's order: ENABLE first, its
+    ENABLED heartbeat waited for (this long at most, the bench still recording), then setpoint 0. Its
+    rig is not held to the wall clock: it only has to keep making progress (:data:`LOCKSTEP_TIMEOUT_S`).
+
     Raises :class:`RunError` as the bench's own stream does: a child died, the driver did not enable
-    or faulted (with its heartbeat's fault code), a node went silent, the plant fell far behind."""
+    or faulted (with its heartbeat's fault code), a node went silent, the plant fell far behind (or,
+    in lockstep, stopped advancing)."""
+    lockstep = lockstep_reply_timeout_s is not None
+    if lockstep:
+        s.send(bf.control("ENABLE"))
+        s.wait(lambda: driver_state(s) == "ENABLED", lockstep_reply_timeout_s, "ENABLED heartbeat")
+        s.drain()
     s.writer.flush()
     s.record = False  # from here on the plant records what is on the bus
     if s.tap is not None:
         s.tap.record = False
     s.handover_wall_ns = time.time_ns()
-    # Let the loops run alone before the profile starts: while the bench configured the driver it took
-    # every frame off the bus, and on a CPU shared with a busy-polling loop the scheduler paid it back
-    # in ~4 ms slices every 8 ms (measured), which reached into the first ticks of the judged window.
-    time.sleep(SETTLE_S)
+    if not lockstep:
+        # Let the loops run alone before the profile starts: while the bench configured the driver it took
+        # every frame off the bus, and on a CPU shared with a busy-polling loop the scheduler paid it back
+        # in ~4 ms slices every 8 ms (measured), which reached into the first ticks of the judged window.
+        time.sleep(SETTLE_S)
     # straight onto the bus: the bench's send first takes every queued frame off the socket, here the
     # settle's (the plant has them), work that would again land on a loop's CPU at t = 0
     s.bus.send(*bf.setpoint(0))
     t0 = s.t_profile_mono = time.monotonic()
     s.t_first_setpoint = time.time()
-    s.bus.send(*bf.control("ENABLE"))
+    if not lockstep:
+        s.bus.send(*bf.control("ENABLE"))
     cpu0 = time.process_time()
     n_ticks = profile.n_ticks
     give_up = t0 + 1.5 * profile.duration_s + 2.0
-    enabled = False
+    progressed = (0, t0)  # lockstep: the last tick count seen, and when it changed
+    enabled = lockstep
     st = None
     feed = LiveFeed(s.live, capture) if s.live is not None else None
     while True:
@@ -137,7 +158,9 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
             progress(min(1.0, st.tick / n_ticks))
         if st.done:
             break
-        if now > give_up:  # its clock slipped that far in stalls: the rig did not keep real time (INVALID)
+        if lockstep:
+            progressed = _lockstep_progress(st.tick, progressed, now)
+        elif now > give_up:  # its clock slipped that far in stalls: the rig did not keep real time (INVALID)
             s.rig_behind = (st.tick, n_ticks, now - t0)
             raise RunError(f"the plant emulator ran {st.tick} of {n_ticks} ticks in {now - t0:.1f} s")
     # the judged window ends where the plant ended the profile, not when the bench woke to see it
@@ -146,6 +169,16 @@ def stream_by_rig(s: Any, bf: Any, profile: Profile, capture: Path, progress: An
     if hb is not None:  # what the driver said last (ENABLED): the stop that follows waits for a change
         s.heartbeats[s.node_id] = hb
     s.bus.drain()  # the frames queued while the bench slept: the plant recorded them
+
+
+def _lockstep_progress(tick: int, last: tuple[int, float], now: float) -> tuple[int, float]:
+    """(tick, when it was first seen); RunError when a lockstep rig has not advanced for
+    :data:`LOCKSTEP_TIMEOUT_S` (each tick waits for the driver's command: the driver stopped answering)."""
+    if tick != last[0]:
+        return tick, now
+    if now - last[1] > LOCKSTEP_TIMEOUT_S:
+        raise RunError(f"lockstep stalled at tick {tick}: no motor command for {LOCKSTEP_TIMEOUT_S:g} s")
+    return last
 
 
 def _check_silence(s: Any, st: Any, now: float) -> None:
@@ -159,9 +192,11 @@ def plant_stopped_recording(capture: Path, s: Any) -> bool:
     if child is None or child.proc.poll() is not None:
         return True
     try:
-        st = read_status(capture)
+        st = read_status(capture, _BUSY)
     except RecordingError:
         return True
+    if st is _BUSY:  # the plant is rewriting its status: it is recording
+        return False
     return st is None or time.monotonic() - st.loop_mono_s > 0.05
 
 

@@ -143,7 +143,7 @@ class _Run:
     #: asking one driver for a session at once each know which grant is theirs
     tag: int
     rig_seq: bool  # the plant emulator sends setpoints 1, 2, ... (bench/runner/rigstream.py)
-    by_rig: bool  # ... and records (realtime)
+    by_rig: bool  # ... and records
     #: beside the recording, not in the work dir: a killed bench leaves it for `bench recover`
     capture: Path
     t_run: list[int] = field(default_factory=lambda: [0, 0])  # wall ns: the stream began, ended
@@ -283,10 +283,11 @@ def _run_profile(r: _Run, progress: Callable[[float], None] | None) -> None:
     t = profile.timeouts
     s.silence_s = max(HEARTBEAT_SILENCE_S, 2.5 * max(t.setpoint_s, t.encoder_s, t.command_s))
     with NoGC():  # a gen-2 collection over the recorded frames stalls the bench for tens of ms
-        if opts.mode == "lockstep":
-            stream_lockstep(s, bf, profile, opts.reply_timeout_s, progress, r.rig_seq)
-        elif r.by_rig:
-            rigstream.stream_by_rig(s, bf, profile, r.capture, progress)
+        if r.by_rig:
+            lockstep_reply_s = opts.reply_timeout_s if opts.mode == "lockstep" else None
+            rigstream.stream_by_rig(s, bf, profile, r.capture, progress, lockstep_reply_s)
+        elif opts.mode == "lockstep":
+            stream_lockstep(s, bf, profile, opts.reply_timeout_s, progress)
         else:
             stream_realtime(s, bf, profile, progress)
     r.t_run[1] = time.time_ns()
