@@ -304,7 +304,7 @@ def run_lockstep(bus: Bus, plant: PlantCore, should_stop: Callable[[], bool], *,
         stats.ticks += 1
         if capture is not None:
             loop.commit(n + 1, done=n + 1 == n_ticks)
-    stats.elapsed_s = clock() - loop.t0
+    stats.elapsed_s = clock() - (loop.t0 if loop.t_start is None else loop.t_start)  # the loop's, not the setup's
     if capture is not None:
         loop.linger()
     return _plant_counters(stats, plant)
@@ -332,6 +332,7 @@ class _LockstepLoop:
         self.observer = SessionObserver(plant.codec)  # counts the setpoints the driver takes (its session's stream)
         self.setpoints_seen = 0
         self.t0 = clock()
+        self.t_start: float | None = None  # when setpoint 0 was heard (tick 0 began)
 
     def wait(self, done: Callable[[], bool], what: str) -> bool:
         """Take frames until ``done()``; False when told to stop; :class:`PlantError` after a stall."""
@@ -363,7 +364,8 @@ class _LockstepLoop:
         return True
 
     def started(self) -> None:
-        """Setpoint 0 is on the bus: tick 0 of the profile goes next."""
+        """Setpoint 0 is on the bus: tick 0 of the profile goes next (and the loop's figures start)."""
+        self.t_start = self.clock()
         if self.sequencer is not None:
             self.sequencer.started()
         if self.capture is not None:
