@@ -254,6 +254,7 @@ def discrimination(args, tmp: Path) -> None:
         for label, over in (("shipped", []), ("1/eps halved", [f"controller.eps_inv={eps / 2!r}"])):
             counts = dict.fromkeys(("PASS", "FAIL", "INVALID", "ABORTED"), 0)
             why: list[str] = []
+            broke: dict[str, int] = {}  # INVALID: which budget line (or the watchdog), by the worst stall's process
             for i in range(args.n):
                 path = tmp / f"d-{name}-{label[0]}-{i}.mcap"
                 o = _run(name, over, path, args.interface, args.channel)
@@ -262,10 +263,29 @@ def discrimination(args, tmp: Path) -> None:
                     why.append(f"  ABORTED {path}: {o.aborted}")
                 else:
                     path.unlink(missing_ok=True)
+                if o.verdict == "INVALID":
+                    for key in _invalid_causes(o):
+                        broke[key] = broke.get(key, 0) + 1
+                    if o.report is not None and not o.aborted:  # what its limits said, for the record only
+                        key = "limits held" if o.report.passed else "limits broken"
+                        broke[key] = broke.get(key, 0) + 1
+                if o.verdict == "FAIL" and label == "shipped" and o.report is not None:
+                    why.append("  FAIL: " + ", ".join(f"{r.limit.metric} {r.value:.4g} ({r.limit})"
+                                                     for r in o.report.results if not r.passed))
+            causes = ", ".join(f"{k} {v}" for k, v in sorted(broke.items()))
             print(f"{name:14s} {label:12s} {counts['PASS']:4d} {counts['FAIL']:4d} {counts['INVALID']:7d} "
-                  f"{counts['ABORTED']:7d}")
+                  f"{counts['ABORTED']:7d}" + (f"   INVALID by: {causes}" if causes else ""))
             for line in why:
                 print(line)
+
+
+def _invalid_causes(o) -> list[str]:
+    """Why a run was INVALID: each budget line it broke (``longest_host_stall_s[plant-emulator]``: the
+    worst stall's process), or ``watchdog`` (a driver watchdog the rig's stalls tripped)."""
+    if o.report is None or o.aborted:
+        return ["watchdog"]
+    worst = (o.report.metrics.get("worst_host_stall") or {}).get("process", "?")
+    return [f"{r.limit.metric}[{worst}]" for r in o.report.budget if not r.passed] or ["event"]
 
 
 def _rss_mb() -> float:
