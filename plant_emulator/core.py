@@ -28,9 +28,9 @@ from plant_emulator.models import (
     WeightedLinkParams,
     equilibrium_state,
     joint_state,
-    model_for,
     motor_angle,
     rig_params,
+    scalar_model_for,
     spring_torque,
 )
 
@@ -83,7 +83,7 @@ class PlantCore:
     def __init__(self, codec: Codec, config: PlantConfig) -> None:
         self.codec = codec
         self.cfg = c = config
-        self.f = model_for(c.params)
+        self.f = scalar_model_for(c.params)  # one run: the parameters folded into the model once
         self.x = tuple(float(v) for v in equilibrium_state(c.params, c.initial_spring_torque_nm))
         self.tick = 0
         self.t_s = 0.0

@@ -313,6 +313,41 @@ def model_for(p: PlantParams) -> Model:
     raise ModelError(f"p: unsupported parameter type {type(p).__name__}")
 
 
+def scalar_model_for(p: PlantParams) -> Model:
+    """The plant model for one run's scalar parameters, with the parameters folded in once: the same
+    ``f(t, x, u, p)`` as :func:`model_for`'s (the ``p`` it is called with is ignored), the same floating-
+    point operations in the same order (bit-identical results), without the scalar/batch dispatch and
+    the parameter look-ups of every call. The emulator evaluates its model 16 times a tick (RK4, 4
+    substeps): this halves the weighted link's tick."""
+    f = model_for(p)
+    k, b, J = float(p.k_nm_per_rad), float(p.b_nms), float(p.J_kgm2)
+    if f is locked_output:
+        def locked(t: float, x: State, u: Sequence[Real], _p: Any = None) -> Any:
+            th = x[0]
+            th_dot = x[1]
+            return th_dot, (u[0] - b * th_dot - k * th) / J
+
+        locked.joint_indices = None  # type: ignore[attr-defined]
+        return locked
+    assert isinstance(p, WeightedLinkParams)
+    mgl = float(p.link_mass_kg * p.gravity_mps2 * p.link_length_m)  # as _joint_load groups it
+    damping, coulomb = float(p.joint_damping_nms), float(p.joint_coulomb_nm)
+    inertia = float(p.link_inertia_total_kgm2)
+    sin, tanh, v_s = math.sin, math.tanh, COULOMB_VELOCITY_SCALE_RAD_S
+
+    def link(t: float, x: State, u: Sequence[Real], _p: Any = None) -> Any:
+        q = x[0]
+        q_dot = x[1]
+        coupling = k * (x[2] - q) + b * (x[3] - q_dot)
+        h = mgl * sin(q) + damping * q_dot
+        if coulomb != 0.0:
+            h = h + coulomb * tanh(q_dot / v_s)
+        return q_dot, (coupling + u[1] - h) / inertia, x[3], (u[0] - coupling) / J
+
+    link.joint_indices = weighted_link.joint_indices  # type: ignore[attr-defined]
+    return link
+
+
 #: the weighted link's own parameters (beyond J, b, k): also the rig fields of a profile
 LINK_FIELDS: tuple[str, ...] = ("link_mass_kg", "link_length_m", "link_inertia_kgm2", "joint_damping_nms",
                                 "joint_coulomb_nm", "gravity_mps2")

@@ -245,3 +245,23 @@ def test_helpers() -> None:
     assert q.shape == (3,) and not q.any()
     with pytest.raises(ModelError, match="^x: "):
         motor_angle((1.0, 2.0, 3.0))
+
+
+@pytest.mark.parametrize("params", [
+    LockedParams(),
+    WeightedLinkParams(),
+    WeightedLinkParams(joint_coulomb_nm=0.3, joint_damping_nms=0.05, link_inertia_kgm2=0.01),
+], ids=["locked", "weighted_link", "weighted_link_coulomb"])
+def test_the_folded_scalar_model_is_bit_identical_to_the_generic_one(params) -> None:
+    """The emulator's per-run model (parameters folded in once) gives exactly the generic model's
+    numbers: the lockstep, offline and batch runs stay equal frame for frame."""
+    from plant_emulator.models import model_for, scalar_model_for
+
+    generic, folded = model_for(params), scalar_model_for(params)
+    assert folded is not generic and folded.joint_indices == generic.joint_indices
+    rng = np.random.default_rng(7)
+    n = 2 if isinstance(params, LockedParams) else 4
+    for _ in range(2000):
+        x = tuple(float(v) for v in rng.normal(0.0, 2.0, n))
+        u = (float(rng.normal(0.0, 5.0)), float(rng.normal(0.0, 2.0)))
+        assert tuple(folded(0.1, x, u, params)) == tuple(generic(0.1, x, u, params)), (x, u)
