@@ -166,6 +166,7 @@ def test_child_killed_ends_run_with_finished_recording(tmp_path, victim):
     outcome = run_on_bus(prof, RunOptions(bus=_bus("host"), output=out, mode="realtime", hook=hook))
     assert killed
     assert outcome.aborted is not None and victim in outcome.aborted and "SIGKILL" in outcome.aborted
+    assert outcome.finished_s is not None and outcome.finished_s >= 0.0  # measured from the abort
     rec = read_recording(out)  # a finished, indexed MCAP
     assert any(ev.get("kind") == "run_aborted" for _t, ev in rec.events)
     assert set(all_pids) == {"motor-driver", "plant-emulator"}

@@ -116,7 +116,7 @@ class RunOutcome:
     aborted: str | None = None
     #: the abort was a driver watchdog that a stall of the rig tripped (then INVALID, not ABORTED)
     aborted_by_stall: bool = False
-    #: seconds from the end of the setpoint stream to the recording being finished (before judging)
+    #: seconds from the end of the setpoint stream (or the abort) to the recording being finished (before judging)
     finished_s: float | None = None
 
     @property
@@ -154,6 +154,7 @@ class _Run:
     pfaults: ProcessFaults | None = None
     live: Any = None
     aborted: str | None = None
+    t_abort_mono: float | None = None  # time.monotonic() when the run was aborted
 
     @property
     def stats_path(self) -> Path:
@@ -180,9 +181,9 @@ def run_on_bus(profile: Profile, opts: RunOptions, *, codec: Codec | None = None
             _start_children(r)
         _run_profile(r, progress)
     except KeyboardInterrupt:
-        r.aborted = "interrupted (Ctrl-C)"
+        r.aborted, r.t_abort_mono = "interrupted (Ctrl-C)", time.monotonic()
     except (RunError, TransportError, ProtocolError) as exc:  # the recording is finished all the same
-        r.aborted = str(exc)
+        r.aborted, r.t_abort_mono = str(exc), time.monotonic()
     finally:
         _tear_down(r)
     return _finish(r)
@@ -335,7 +336,7 @@ def _finish(r: _Run) -> RunOutcome:
             p.unlink(missing_ok=True)
     if latch.fired:  # after the run: the recording is finished; not judged
         return RunOutcome(output, None, timing, "interrupted (Ctrl-C)")
-    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else None
+    end = s.t_stream_end_mono if s is not None and s.t_stream_end_mono is not None else r.t_abort_mono
     finished_s = time.monotonic() - end if end is not None else None
     report = judge_and_amend(r.opts.output, png=r.opts.png)  # /metrics and /loop/tick into the finished file
     return RunOutcome(output, report, timing, r.aborted, invalid, finished_s)

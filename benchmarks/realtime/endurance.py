@@ -10,10 +10,12 @@ from pathlib import Path
 
 from bench.profiles import load_profile
 from bench.recording.reader import stream_recording
-from bench.report.judge import MISSES_EVENT, STALL_EVENT
+from bench.report.judge import MISSES_EVENT, STALL_EVENT, TIMING_EVENT
 from bench.runner.run import RunOptions, run_on_bus
 from bench.transport import resolve_bus_config
 from realtime.common import run_profile, stamp
+
+PER_MINUTE = 300000  # ticks in a minute at 5 kHz
 
 
 def _rss_mb() -> float:
@@ -68,16 +70,21 @@ def soak(args, tmp: Path) -> None:
     rec = stream_recording(out)  # events only: the frames stay in the file
     per_min: dict[int, int] = {}
     stalls: dict[int, int] = {}
+    ticks = PER_MINUTE
     for _t, ev in rec.events:
         if ev.get("kind") == MISSES_EVENT:
             first = ev.get("first_measured_tick") or 0
             for a, c in ev.get("ranges") or ():
-                per_min[(a - first) // 300000] = per_min.get((a - first) // 300000, 0) + c
+                if a >= first:  # the run's ticks (before its first setpoint the rig held still)
+                    per_min[(a - first) // PER_MINUTE] = per_min.get((a - first) // PER_MINUTE, 0) + c
         elif ev.get("kind") == STALL_EVENT and ev["t_run_s"] >= 0:
             stalls[int(ev["t_run_s"] // 60)] = stalls.get(int(ev["t_run_s"] // 60), 0) + 1
+        elif ev.get("kind") == TIMING_EVENT and ev.get("ticks"):
+            ticks = int(ev["ticks"])
     for minute in sorted(set(per_min) | set(stalls)):
-        print(f"minute {minute}: {per_min.get(minute, 0)} deadline misses "
-              f"({100 * per_min.get(minute, 0) / 300000:.2f} %), {stalls.get(minute, 0)} stalls")
+        n = min(PER_MINUTE, max(1, ticks - minute * PER_MINUTE))  # the last minute may be partial
+        print(f"minute {minute}: {per_min.get(minute, 0)} deadline misses of its {n} ticks "
+              f"({100 * per_min.get(minute, 0) / n:.2f} %), {stalls.get(minute, 0)} stalls")
 
 
 def _memory_child(mode: str, seconds: float, out: Path, interface, channel, q) -> None:
