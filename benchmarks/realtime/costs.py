@@ -22,6 +22,20 @@ def _best_us(fn, n: int = 2000, repeat: int = 5) -> float:
     return best * 1e6
 
 
+def _tick_of(core):
+    """One emulator tick of ``core`` at a time (integrate 200 us, emit), each call the next tick."""
+    state = {"n": core.tick, "t": core.t_s}
+
+    def tick() -> None:
+        state["n"] += 1
+        state["t"] += 2e-4
+        core.integrate_to(state["t"])
+        core.tick = state["n"]
+        core.emit()
+
+    return tick
+
+
 def costs(args) -> None:
     """Where a tick's CPU time goes: each process's per-tick work, timed in this process (the best of
     several batches), next to the 200 us period. Sums per second show each process's CPU share."""
@@ -36,23 +50,8 @@ def costs(args) -> None:
     drv = DriverCore(codec, DriverConfig())
     enc_id = codec.frame_id("EncoderFeedback", 1)
     cmd_id = codec.frame_id("MotorCommand", 1)
-    state = {"n": 0, "t": 0.0}
-
-    def plant_tick() -> None:
-        state["n"] += 1
-        state["t"] += 2e-4
-        plant.integrate_to(state["t"])
-        plant.tick = state["n"]
-        plant.emit()
-
-    link = PlantCore(codec, PlantConfig.from_profile(load_profile("hold_push")))  # the Fig. 5 rig, pushed
-
-    def link_tick() -> None:
-        state["n"] += 1
-        state["t"] += 2e-4
-        link.integrate_to(state["t"])
-        link.tick = state["n"]
-        link.emit()
+    plant_tick = _tick_of(plant)
+    link_tick = _tick_of(PlantCore(codec, PlantConfig.from_profile(load_profile("hold_push"))))  # Fig. 5, pushed
 
     n_calls = 2000 * 5 + 1
     enc_ctr, cmd_ctr = AliveCounter(), AliveCounter()
