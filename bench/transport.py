@@ -230,6 +230,18 @@ def resolve_bus_config(
     )
 
 
+def udp_datagram(arbitration_id: int, data: bytes, is_fd: bool = False) -> bytes:
+    """A standard-ID data frame as python-can's ``udp_multicast`` puts it on the wire (its
+    ``pack_message`` of ``can.Message(arbitration_id, data, is_extended_id=False, is_fd)``)."""
+    return _packb({"timestamp": 0.0, "arbitration_id": arbitration_id, "is_extended_id": False,
+                   "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": len(data),
+                   "data": data, "is_fd": is_fd, "bitrate_switch": False, "error_state_indicator": False},
+                  use_bin_type=True)
+
+
+_packb = msgpack.packb
+
+
 class Bus:
     """A python-can bus behind the bench's two-call seam."""
 
@@ -245,6 +257,7 @@ class Bus:
         self.foreign_datagrams = 0
         self._raw: socket.socket | None = None
         self._group = b""
+        self._dest = (config.channel, config.port)  # python-can's own send destination (host-local)
         if config.host_local:
             # python-can's own receive is never called on this socket (it would deliver unicast from
             # any local address, and it refuses the destination-address control message)
@@ -259,11 +272,17 @@ class Bus:
                 raise TransportError(f"cannot filter {config.describe()} by destination group: {exc}") from exc
 
     def send(self, arbitration_id: int, data: bytes) -> None:
-        """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it)."""
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                          is_fd=self.config.fd and len(data) > 8)
+        """Send one standard-ID frame (classic CAN unless the bus is FD and the frame needs it).
+
+        On the host-local bus the datagram goes straight onto python-can's socket, packed as its
+        ``pack_message`` packs a ``can.Message`` (the same bytes: tests/test_transport_contract.py):
+        building the Message and python-can's send path cost more than the ``sendto`` on a loop's tick."""
+        fd = self.config.fd and len(data) > 8
         try:
-            self._bus.send(msg)
+            if self._raw is not None:
+                self._raw.sendto(udp_datagram(arbitration_id, data, fd), self._dest)
+            else:
+                self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, is_fd=fd))
         except Exception as exc:  # noqa: BLE001 - a backend may raise anything (CanError, OSError, NameError...)
             raise TransportError(f"send 0x{arbitration_id:03X} on {self.config.describe()}: {_why(exc)}") from exc
         if self._echoes is not None:

@@ -250,3 +250,34 @@ def test_frames_carry_a_monotonic_receive_time(kind, monkeypatch):
     assert got is not None and (got.arbitration_id, got.data) == (fid, data)
     assert before <= got.received_mono_s <= after
     assert wall_before <= got.timestamp_s <= wall_after  # the wall stamp stays the wall stamp (recordings)
+
+
+# ------------------------------------------------------------------ the host-local send path
+@pytest.mark.parametrize("length", [0, 1, 5, 8])
+def test_the_host_local_datagram_is_python_cans_own_bytes(length):
+    """The bus packs its datagrams itself (the loops' send path): byte for byte what python-can's
+    ``pack_message`` makes of the same ``can.Message``, classic and FD."""
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from bench.transport import udp_datagram
+
+    for fid in (0x000, 0x011, 0x7FF):
+        data = bytes(range(length))
+        assert udp_datagram(fid, data) == _python_can_datagram(fid, data)
+    for n in (12, 16, 64):
+        data = bytes(range(n))
+        msg = can.Message(arbitration_id=0x123, data=data, is_extended_id=False, is_fd=True)
+        assert udp_datagram(0x123, data, True) == pack_message(msg)
+
+
+def test_a_plain_python_can_bus_hears_what_the_host_local_bus_sends():
+    """A python-can node (can.logger, a user's script) on the run's group decodes every field."""
+    cfg = resolve_bus_config()
+    fid, data = _enc_frame(7)
+    with can.Bus(interface="udp_multicast", channel=cfg.channel, port=cfg.port, hop_limit=0) as plain, \
+            open_bus(cfg) as tx:
+        tx.send(fid, data)
+        msg = plain.recv(5.0)
+    assert msg is not None
+    assert (msg.arbitration_id, bytes(msg.data), msg.dlc) == (fid, data, len(data))
+    assert not (msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame)
