@@ -1,6 +1,6 @@
 """Transport: the one place that imports python-can.
 
-A :class:`BusConfig` is resolved once from CLI options, python-can's config files and ``CAN_*``
+A :class:`BusConfig` (:mod:`bench.busconfig`) is resolved once from CLI options, python-can's config files and ``CAN_*``
 environment variables (python-can's own precedence: explicit options first), and falls back to the
 host-local bus: python-can ``udp_multicast`` on an interface-local IPv6 group (``ff11::/16``) with
 ``hop_limit=0``, which crosses processes on one host and never leaves it. Each run gets its own group
@@ -32,22 +32,16 @@ import select
 import socket
 import struct
 import time
-import secrets
-from dataclasses import dataclass, field
 from collections import deque
 from typing import Any, NamedTuple
 
 import can
 import msgpack
 
+from bench.busconfig import HOST_LOCAL, BusConfig, check_host_local, host_local_channel  # noqa: F401 - re-exported
 from bench.errors import ConfigError, TransportError
 from bench.protocol.layout import MAX_STD_ID
 
-HOST_LOCAL = "udp_multicast"
-_HOST_LOCAL_NET = ipaddress.ip_network("ff11::/16")
-_GROUP_PREFIX = "ff11::5ea"  # 'SEA'; the run token fills the low 32 bits
-_PORT_BASE = 43200
-_PORT_SPAN = 2000
 RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
 _IPV6_MULTICAST_ALL = 29  # linux/in6.h; not exported by the socket module
 _SO_TIMESTAMPNS = 35  # asm-generic/socket.h; python-can enables it on its multicast socket
@@ -82,86 +76,11 @@ def _frame(wall_stamp: float, arbitration_id: int, data: bytes) -> Frame:
     return Frame(wall_stamp, arbitration_id, data, mono - max(0.0, wall - wall_stamp))
 
 
-@dataclass(frozen=True)
-class BusConfig:
-    """A resolved, validated bus configuration (hand it to :func:`open_bus`)."""
-
-    interface: str
-    channel: str
-    bitrate: int | None = None
-    fd: bool = False
-    data_bitrate: int | None = None
-    port: int | None = None
-    extra: tuple[tuple[str, Any], ...] = field(default=())
-
-    @property
-    def host_local(self) -> bool:
-        """True for the host-local multicast bus."""
-        return self.interface == HOST_LOCAL
-
-    def describe(self) -> str:
-        """One line for logs and recordings."""
-        s = f"{self.interface}:{self.channel}"
-        if self.port is not None:
-            s += f" port {self.port}"
-        if self.bitrate:
-            s += f" {self.bitrate} bit/s"
-        if self.fd:
-            s += f" FD (data {self.data_bitrate or '?'} bit/s)"
-        return s
-
-    def listen_command(self) -> str:
-        """The python-can command that records this bus beside a run (``python -m can.logger ...``)."""
-        args = ["python", "-m", "can.logger", "-i", self.interface, "-c", self.channel]
-        if self.bitrate:
-            args += ["-b", str(self.bitrate)]
-        if self.fd:
-            args += ["--fd"]
-        if self.data_bitrate:
-            args += ["--data_bitrate", str(self.data_bitrate)]
-        if self.port is not None:  # python-can's bus options; hop_limit 0 keeps anything it sends on this host
-            args += ["--bus-kwargs", f"port={self.port}", "hop_limit=0"]
-        return " ".join(args)
-
-    def cli_args(self) -> list[str]:
-        """The options that make a child process open the same bus."""
-        args = ["--interface", self.interface, "--channel", self.channel]
-        if self.port is not None:
-            args += ["--port", str(self.port)]
-        if self.bitrate:
-            args += ["--bitrate", str(self.bitrate)]
-        if self.fd:
-            args += ["--fd"]
-        if self.data_bitrate:
-            args += ["--data-bitrate", str(self.data_bitrate)]
-        return args
-
-
 def python_can_default_port() -> int:
     """The port python-can's ``udp_multicast`` bus uses when none is given (read from python-can)."""
     from can.interfaces.udp_multicast import UdpMulticastBus
 
     return int(inspect.signature(UdpMulticastBus.__init__).parameters["port"].default)
-
-
-def host_local_channel(token: int | None = None) -> tuple[str, int]:
-    """A fresh interface-local group and port for one run (random unless ``token`` is given)."""
-    tok = secrets.randbits(32) if token is None else token & 0xFFFFFFFF
-    group = f"{_GROUP_PREFIX}:{tok >> 16:x}:{tok & 0xFFFF:x}"
-    return group, _PORT_BASE + tok % _PORT_SPAN
-
-
-def _check_host_local(channel: str) -> None:
-    try:
-        addr = ipaddress.ip_address(channel)
-    except ValueError as exc:
-        raise ConfigError(f"{channel!r} is not an IPv6 multicast group", field="--channel") from exc
-    if addr not in _HOST_LOCAL_NET:
-        raise ConfigError(
-            f"{channel} is outside ff11::/16: the host-local bus only uses interface-local groups "
-            "(hop_limit=0), so its traffic never leaves this host",
-            field="--channel",
-        )
 
 
 def _positive_int(name: str, val: Any) -> int | None:
@@ -211,7 +130,7 @@ def resolve_bus_config(
         if chan is None:
             chan, auto_port = host_local_channel()
             port = port if port is not None else auto_port
-        _check_host_local(str(chan))
+        check_host_local(str(chan))
         if port is None:  # a given group without a port: python-can's own default, so its tools meet the run
             port = python_can_default_port()
         if not 1024 <= port <= 65535:
@@ -423,9 +342,7 @@ def send_unicast_datagram(address: str, port: int, arbitration_id: int, data: by
     if not ip.is_loopback:
         raise ConfigError(f"{address} is not a loopback address: unicast injection stays on this host",
                           field="addresses")
-    from can.interfaces.udp_multicast.utils import pack_message
-
-    blob = pack_message(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+    blob = udp_datagram(arbitration_id, data)
     family = socket.AF_INET6 if ip.version == 6 else socket.AF_INET
     try:
         with socket.socket(family, socket.SOCK_DGRAM) as sock:
@@ -452,7 +369,7 @@ def open_bus(config: BusConfig, *, receive_own: bool = False) -> Bus:
     """
     kwargs: dict[str, Any] = dict(config.extra)
     if config.host_local:
-        _check_host_local(config.channel)
+        check_host_local(config.channel)
         kwargs.update(port=config.port, hop_limit=0, fd=config.fd)
     else:
         if receive_own:
