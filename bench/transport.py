@@ -1,9 +1,9 @@
 """Transport: the one place that imports python-can.
 
-A :class:`BusConfig` (:mod:`bench.busconfig`) is resolved once from CLI options, python-can's config files and ``CAN_*``
-environment variables (python-can's own precedence: explicit options first), and falls back to the
-host-local bus: python-can ``udp_multicast`` on an interface-local IPv6 group (``ff11::/16``) with
-``hop_limit=0``, which crosses processes on one host and never leaves it. Each run gets its own group
+A :class:`BusConfig` (:mod:`bench.busconfig`) is resolved once from CLI options, python-can's config
+files and ``CAN_*`` environment variables (python-can's own precedence: explicit options first), and
+falls back to the host-local bus: python-can ``udp_multicast`` on an interface-local IPv6 group
+(``ff11::/16``) with ``hop_limit=0``, which crosses processes on one host and never leaves it. Each run gets its own group
 and port so two runs on one host never hear each other. For the host-local bus this module refuses any
 group outside ``ff11::/16``: python-can's default group and hop limit reach the LAN.
 
